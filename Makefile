@@ -1,0 +1,30 @@
+# reflexjax — two commands on a fresh machine: `make demo` (sets up and runs the main job), `make test`.
+PY ?= python3
+VENV ?= .venv
+BIN := $(VENV)/bin
+export JAX_PLATFORMS ?=
+
+.PHONY: install test demo bench lint clean
+
+install: $(VENV)/.installed
+
+$(VENV)/.installed: pyproject.toml
+	$(PY) -m venv $(VENV)
+	$(BIN)/python -m pip install -q --upgrade pip
+	$(BIN)/python -m pip install -q -e ".[dev]"
+	touch $@
+
+test: install
+	$(BIN)/python -m pytest -q tests
+
+demo: install
+	$(BIN)/reflexjax demo --out out/demo
+
+bench: install
+	$(BIN)/python benchmarks/bench_throughput.py --device cpu --out benchmarks/results_cpu.json
+
+lint: install
+	$(BIN)/ruff check reflexjax tests benchmarks
+
+clean:
+	rm -rf out runs .pytest_cache

@@ -1,0 +1,163 @@
+"""Throughput benchmark: simulated steps per second against batch size, bare MJX vs the full step.
+
+Measures (with warm-up, ``block_until_ready`` and the median of repeats):
+* bare MJX body (``mjx.step`` only, zero torques) and the full reflexjax step (sensors → delays →
+  supraspinal → spinal → muscles → physics) for each batch size;
+* C MuJoCo single-thread on the same body (CPU baseline);
+* the wall time of one CMA-ES generation (ask → batched 20 s evaluations → tell) for given populations.
+
+Writes a JSON file and prints a Markdown table; add the numbers to ``benchmarks/RESULTS.md``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import platform
+import statistics
+import sys
+import time
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
+
+import reflexjax  # noqa: E402,F401  (silences MJX's import message)
+
+
+def _median_time(fn, repeats: int) -> float:
+    ts = []
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        fn()
+        ts.append(time.perf_counter() - t0)
+    return statistics.median(ts)
+
+
+def bench_steps(timestep: float, substeps: int, batches: list[int], n_steps: int, repeats: int) -> list[dict]:
+    import jax
+    import jax.numpy as jnp
+    from mujoco import mjx
+
+    from reflexjax import params as prm
+    from reflexjax.body import SolverSettings, load_body
+    from reflexjax.rollout import Rollout, RolloutConfig
+
+    body = load_body("3d", SolverSettings(timestep=timestep))
+    ro = Rollout(body, RolloutConfig(duration=n_steps * timestep, muscle_substeps=substeps))
+    raw0 = jnp.asarray(prm.default_raw(), jnp.float32)
+    rows = []
+    for B in batches:
+        raw = jnp.broadcast_to(raw0, (B, 82))
+        st0 = jax.jit(jax.vmap(ro.init))(raw)
+        ctrl = jax.jit(jax.vmap(prm.to_control))(raw)
+        vstep = jax.vmap(lambda s, c: ro.step(s, c)[0])
+        full = jax.jit(lambda s: jax.lax.scan(lambda s, _: (vstep(s, ctrl), None), s, None, length=n_steps)[0])
+        mx = body.mjx_model
+        vbare = jax.vmap(lambda d: mjx.step(mx, d))
+        bare = jax.jit(lambda d: jax.lax.scan(lambda d, _: (vbare(d), None), d, None, length=n_steps)[0])
+        d0 = st0.data
+        t0 = time.perf_counter()
+        jax.block_until_ready(full(st0))
+        c_full = time.perf_counter() - t0
+        t0 = time.perf_counter()
+        jax.block_until_ready(bare(d0))
+        c_bare = time.perf_counter() - t0
+        tf = _median_time(lambda: jax.block_until_ready(full(st0)), repeats)
+        tb = _median_time(lambda: jax.block_until_ready(bare(d0)), repeats)
+        row = {"batch": B, "n_steps": n_steps, "timestep": timestep, "muscle_substeps": substeps,
+               "full_ms_per_step": 1e3 * tf / n_steps, "bare_ms_per_step": 1e3 * tb / n_steps,
+               "full_world_steps_per_s": B * n_steps / tf, "bare_world_steps_per_s": B * n_steps / tb,
+               "full_over_bare": tf / tb, "compile_full_s": c_full, "compile_bare_s": c_bare}
+        print(json.dumps(row), flush=True)
+        rows.append(row)
+    return rows
+
+
+def bench_c_mujoco(timestep: float, n_steps: int = 20000) -> dict:
+    import mujoco
+
+    from reflexjax.body import InitialCondition, SolverSettings, initial_qpos_qvel, load_body
+
+    body = load_body("3d", SolverSettings(timestep=timestep))
+    m = body.mj_model
+    d = mujoco.MjData(m)
+    q, v = initial_qpos_qvel(body, InitialCondition())
+    d.qpos[:], d.qvel[:] = q, v
+    t0 = time.perf_counter()
+    for _ in range(n_steps):
+        mujoco.mj_step(m, d)
+    dt = time.perf_counter() - t0
+    row = {"c_mujoco_steps_per_s": n_steps / dt, "c_mujoco_us_per_step": 1e6 * dt / n_steps, "timestep": timestep}
+    print(json.dumps(row), flush=True)
+    return row
+
+
+def bench_generation(timestep: float, substeps: int, pops: list[int], duration: float, repeats: int) -> list[dict]:
+    import dataclasses
+
+    import jax
+
+    from reflexjax.config import Config, OptCfg
+    from reflexjax.optimize import Optimizer
+
+    rows = []
+    for pop in pops:
+        cfg = Config()
+        cfg = dataclasses.replace(
+            cfg, body=dataclasses.replace(cfg.body, timestep=timestep, muscle_substeps=substeps),
+            evaluation=dataclasses.replace(cfg.evaluation, duration=duration, chunk=duration),
+            optimizer=OptCfg(population=pop, generations=1))
+        opt = Optimizer(cfg, Path("/tmp/reflexjax_bench"))
+        _, _, gen = opt.gen_fn(pop)
+        state = opt.init_state(pop, 0, opt.x0)
+        t0 = time.perf_counter()
+        out = gen(state, opt.key(0, 0))
+        jax.block_until_ready(out[2])
+        comp = time.perf_counter() - t0
+        times = []
+        for g in range(repeats):
+            t0 = time.perf_counter()
+            out = gen(state, opt.key(0, g + 1))
+            jax.block_until_ready(out[2])
+            times.append(time.perf_counter() - t0)
+        steps = int(round(duration / timestep))
+        row = {"population": pop, "duration_s": duration, "timestep": timestep, "generation_wall_s": statistics.median(times),
+               "first_call_s": comp, "world_steps_per_s": pop * steps / statistics.median(times)}
+        print(json.dumps(row), flush=True)
+        rows.append(row)
+    return rows
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__)
+    ap.add_argument("--device", default="auto")
+    ap.add_argument("--out", default="benchmarks/results.json")
+    ap.add_argument("--timestep", type=float, default=0.0025)
+    ap.add_argument("--substeps", type=int, default=5)
+    ap.add_argument("--batches", default="16,256")
+    ap.add_argument("--steps", type=int, default=400)
+    ap.add_argument("--repeats", type=int, default=3)
+    ap.add_argument("--pops", default="")
+    ap.add_argument("--gen-duration", type=float, default=20.0)
+    ap.add_argument("--no-c", action="store_true")
+    a = ap.parse_args()
+    import jax
+
+    if a.device == "cpu":
+        jax.config.update("jax_platforms", "cpu")
+    dev = jax.devices()[0]
+    res = {"date": time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime()), "device": f"{dev.platform}:{dev.device_kind}",
+           "jax": jax.__version__, "python": platform.python_version(), "args": vars(a)}
+    res["steps"] = bench_steps(a.timestep, a.substeps, [int(b) for b in a.batches.split(",") if b], a.steps, a.repeats)
+    if not a.no_c:
+        res["c_mujoco"] = bench_c_mujoco(a.timestep)
+    if a.pops:
+        res["generation"] = bench_generation(a.timestep, a.substeps, [int(p) for p in a.pops.split(",")],
+                                             a.gen_duration, a.repeats)
+    Path(a.out).parent.mkdir(parents=True, exist_ok=True)
+    Path(a.out).write_text(json.dumps(res, indent=2))
+    print(f"wrote {a.out}")
+
+
+if __name__ == "__main__":
+    main()

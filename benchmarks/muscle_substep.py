@@ -1,0 +1,190 @@
+"""Sub-step study for the explicit MTU integrator of ``reflexjax.muscle`` (results: docs/muscle.md).
+
+For each control step dt ∈ {0.5, 1, 1.25, 2.5} ms and each number of sub-steps n_sub, the 22 MTUs are
+driven through three scenario families and compared with a float64 reference run with the same dt and
+the same joint-angle path (φ_k + φ̇_k t inside each control step, as in the rollout) but a sub-step of
+0.05 ms:
+
+* ``static``: a 4×4×4×4 grid of joint angles spanning the soft limits (roll −15…50°, hip 90…230°,
+  knee 30…175°, ankle 70…130°; the right leg walks the grid in reverse order), constant stimulation
+  0.01 / 0.05 / 0.3 / 1, starting from :func:`reflexjax.muscle.init_state` (tendon at slack);
+* ``random``: the same angle grid ×4, stimulation piecewise constant over 10 ms blocks, half of the
+  worlds uniform in [0.01, 1], half bang-bang {0.01, 1};
+* ``fast``: every joint follows φ(t) = c + a sin(ωt + ψ) over 90 % of its soft-limit range with peak
+  speed a·ω = 20 rad/s and random phases; random stimulation as above.
+
+Tested runs are float32 (the GPU precision) and are advanced sub-step by sub-step with
+``step(..., dt_sub, n_sub=1)`` (the same arithmetic as one ``step(..., dt, n_sub)``) so that the force
+is seen at every sub-step. Reported per (dt, n_sub): max |F − F_ref|/F_max over all worlds, muscles and
+control steps (%) per scenario, the max error of the step-mean joint torque (N m), the worst extra total
+variation of F̃ over a run (Σ|ΔF̃| over all sub-steps minus the reference's: the signature of sub-step
+oscillation, which sampling at the control steps alone would alias away), and
+stable = all finite, extra variation ≤ 0.05 F_max and max force error ≤ 5 %.
+
+Run: ``python benchmarks/muscle_substep.py`` (≈ 10 min on 2 CPU cores; ``--quick`` for a smaller grid,
+``--dt 2.5`` for one control step, ``--ref 0.01`` for a finer reference).
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+import sys
+import time
+from functools import partial
+from pathlib import Path
+
+import jax
+
+jax.config.update("jax_enable_x64", True)
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # run from a plain checkout
+
+import jax.numpy as jnp  # noqa: E402
+import numpy as np  # noqa: E402
+
+from reflexjax import muscle as M  # noqa: E402
+
+DEG = math.pi / 180.0
+LIMITS = np.array([[-15.0, 50.0], [90.0, 230.0], [30.0, 175.0], [70.0, 130.0]]) * DEG  # (4, 2)
+CONTROL_DT_MS = (0.5, 1.0, 1.25, 2.5)
+N_SUB = (1, 2, 4, 5, 8, 10, 20, 25)
+REF_DT_SUB_MS = 0.05
+BLOCK_S = 0.01  # stimulation block length of the random scenarios
+STABLE_TV = 0.05  # allowed extra total variation (F_max) per muscle-run
+STABLE_ERR = 5.0  # allowed max force error (% F_max)
+SCENARIOS = ("static", "random", "fast")
+
+
+def _pose_grid(n: int) -> np.ndarray:
+    """(n⁴, 2, 4) joint angles; the left leg walks the grid forwards, the right leg backwards."""
+    axes = [np.linspace(lo, hi, n) for lo, hi in LIMITS]
+    g = np.stack(np.meshgrid(*axes, indexing="ij"), axis=-1).reshape(-1, 4)
+    return np.stack([g, g[::-1]], axis=1)
+
+
+def _random_blocks(rng: np.random.Generator, n_blocks: int, batch: int) -> np.ndarray:
+    """(n_blocks, batch, 2, 11) stimulations: first half uniform in [0.01, 1], second half bang-bang."""
+    u = rng.uniform(0.01, 1.0, size=(n_blocks, batch, 2, 11))
+    b = np.where(rng.uniform(size=u.shape) < 0.5, 0.01, 1.0)
+    half = batch // 2
+    return np.concatenate([u[:, :half], b[:, half:]], axis=1)
+
+
+def scenarios(n_grid: int, n_fast: int, seed: int = 0) -> dict[str, dict[str, np.ndarray | float]]:
+    """Per scenario: path centre c, amplitude a, angular frequency w, phase psi (B, 2, 4); stimulation
+    blocks (n_blocks, B, 2, 11); duration T (s)."""
+    rng = np.random.default_rng(seed)
+    poses = _pose_grid(n_grid)
+    levels = np.array([0.01, 0.05, 0.3, 1.0])
+    out: dict[str, dict[str, np.ndarray | float]] = {}
+    c = np.repeat(poses, len(levels), axis=0)
+    stim = np.tile(levels, len(poses))[None, :, None, None] * np.ones((1, 1, 2, 11))
+    z = np.zeros_like(c)
+    out["static"] = {"c": c, "a": z, "w": z, "psi": z, "blocks": stim, "T": 0.2}
+    c = np.repeat(poses, 4, axis=0)
+    z = np.zeros_like(c)
+    out["random"] = {"c": c, "a": z, "w": z, "psi": z, "blocks": _random_blocks(rng, 30, len(c)), "T": 0.3}
+    amp = 0.45 * (LIMITS[:, 1] - LIMITS[:, 0])
+    c = np.broadcast_to(LIMITS.mean(axis=1), (n_fast, 2, 4)).copy()
+    a = np.broadcast_to(amp, (n_fast, 2, 4)).copy()
+    psi = rng.uniform(0.0, 2.0 * math.pi, size=(n_fast, 2, 4))
+    out["fast"] = {"c": c, "a": a, "w": 20.0 / a, "psi": psi, "blocks": _random_blocks(rng, 30, n_fast), "T": 0.3}
+    return out
+
+
+@partial(jax.jit, static_argnames=("dt", "n_sub", "n_steps", "dtype"))
+def simulate(
+    c: jax.Array, a: jax.Array, w: jax.Array, psi: jax.Array, blocks: jax.Array,
+    dt: float, n_sub: int, n_steps: int, dtype: str,
+) -> tuple[jax.Array, jax.Array, jax.Array]:
+    """F̃ at the end of every control step (n_steps, B, 2, 11), step-mean torque (n_steps, B, 2, 4),
+    and the total variation Σ|ΔF̃| over all sub-steps (B, 2, 11)."""
+    dtype = jnp.dtype(dtype)
+    h = dt / n_sub
+    n_blocks = blocks.shape[0]
+
+    def control(carry, k):
+        state, tv, prev = carry
+        t = k * dt
+        phi = (c + a * jnp.sin(w * t + psi)).astype(dtype)
+        dphi = (a * w * jnp.cos(w * t + psi)).astype(dtype)
+        blk = jnp.minimum(jnp.floor(t / BLOCK_S + 1e-9).astype(jnp.int32), n_blocks - 1)
+        stim = blocks[blk].astype(dtype)
+
+        def sub(carry2, i):
+            st, tv, prev, tsum = carry2
+            st, out = M.step(st, stim, phi + dphi * (i * h), dphi, h, 1)
+            return (st, tv + jnp.abs(out.F_norm - prev), out.F_norm, tsum + out.torque), None
+
+        tsum0 = jnp.zeros(phi.shape, dtype)
+        (state, tv, prev, tsum), _ = jax.lax.scan(
+            sub, (state, tv, prev, tsum0), jnp.arange(n_sub, dtype=dtype)
+        )
+        return (state, tv, prev), (prev.astype(jnp.float32), (tsum / n_sub).astype(jnp.float32))
+
+    s0 = M.init_state(c + a * jnp.sin(psi))
+    s0 = M.MuscleState(A=s0.A.astype(dtype), lce=s0.lce.astype(dtype))
+    zero = jnp.zeros_like(s0.A)
+    (_, tv, _), (F, tau) = jax.lax.scan(control, (s0, zero, zero), jnp.arange(n_steps, dtype=jnp.float64))
+    return F, tau, tv
+
+
+def _clean(x: np.ndarray) -> np.ndarray:
+    return np.nan_to_num(x, nan=1e6, posinf=1e6, neginf=-1e6)
+
+
+def _metrics(run: tuple[np.ndarray, ...], ref: tuple[np.ndarray, ...]) -> dict[str, float | bool | str]:
+    (F, tau, tv), (Fr, taur, tvr) = run, ref
+    err = np.abs(_clean(F) - Fr) * 100.0
+    worst = np.unravel_index(np.argmax(err.max(axis=0)), err.shape[1:])
+    return {
+        "finite": bool(np.isfinite(F).all() and np.isfinite(tau).all() and np.isfinite(tv).all()),
+        "max": float(err.max()),
+        "tau": float(np.abs(_clean(tau) - taur).max()),
+        "extra_tv": float((_clean(tv) - tvr).max()),
+        "worst": M.NAMES[worst[-1]],
+    }
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--quick", action="store_true", help="3-point angle grid and 128 fast-motion worlds")
+    ap.add_argument("--dt", type=float, nargs="*", default=list(CONTROL_DT_MS), help="control steps (ms)")
+    ap.add_argument("--ref", type=float, default=REF_DT_SUB_MS, help="reference sub-step (ms)")
+    args = ap.parse_args()
+    sc = scenarios(3 if args.quick else 4, 128 if args.quick else 512)
+    results: dict[tuple[float, int], dict[str, dict]] = {}
+    t0 = time.time()
+    for dt_ms in args.dt:
+        dt = dt_ms * 1e-3
+        n_ref = round(dt_ms / args.ref)
+        for name in SCENARIOS:
+            s = sc[name]
+            arrays = [jnp.asarray(s[k]) for k in ("c", "a", "w", "psi", "blocks")]
+            n_steps = round(s["T"] / dt)
+            ref = tuple(np.asarray(x) for x in simulate(*arrays, dt=dt, n_sub=n_ref, n_steps=n_steps,
+                                                        dtype="float64"))
+            for n_sub in [n for n in N_SUB if n < n_ref] + [n_ref]:  # n_ref in float32: round-off floor
+                run = tuple(np.asarray(x) for x in simulate(*arrays, dt=dt, n_sub=n_sub, n_steps=n_steps,
+                                                            dtype="float32"))
+                results.setdefault((dt_ms, n_sub), {})[name] = _metrics(run, ref)
+        print(f"# dt = {dt_ms} ms done after {time.time() - t0:.0f} s", flush=True)
+
+    print(f"\nreference: float64, dt_sub = {args.ref} ms; tested: float32\n")
+    print("| dt (ms) | n_sub | dt_sub (ms) | max force error static / random / fast (% F_max) | "
+          "max torque error (N m) | extra TV (F_max) | worst muscle | stable |")
+    print("|---|---|---|---|---|---|---|---|")
+    for (dt_ms, n_sub), ms in sorted(results.items(), key=lambda kv: (kv[0][0], kv[0][1])):
+        errs = " / ".join(f"{ms[n]['max']:.3g}" for n in SCENARIOS)
+        tau = max(m["tau"] for m in ms.values())
+        extra = max(m["extra_tv"] for m in ms.values())
+        worst = max(ms.values(), key=lambda m: m["max"])["worst"]
+        stable = all(m["finite"] for m in ms.values()) and extra <= STABLE_TV
+        stable = stable and max(m["max"] for m in ms.values()) <= STABLE_ERR
+        print(f"| {dt_ms:g} | {n_sub} | {dt_ms / n_sub:.4g} | {errs} | {tau:.3g} | {extra:.3g} | {worst} | "
+              f"{'yes' if stable else 'no'} |")
+
+
+if __name__ == "__main__":
+    main()

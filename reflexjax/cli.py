@@ -1,0 +1,187 @@
+"""``reflexjax`` command line: info, params, optimize, evaluate, report, render, demo.
+
+Every error a user can cause prints one line to stderr and exits with code 2 (never a traceback).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+
+def _cmd_info(a: argparse.Namespace) -> int:
+    from reflexjax import muscle
+    from reflexjax.body import LEGS, load_body
+
+    body = load_body(a.variant)
+    m = body.mj_model
+    import mujoco
+
+    dofs = [mujoco.mj_id2name(m, mujoco.mjtObj.mjOBJ_JOINT, j) for j in range(m.njnt)]
+    card = {
+        "model": f"human{a.variant}", "mass_kg": round(body.mass, 6), "dofs": dofs, "nq": int(m.nq),
+        "nv": int(m.nv), "timestep_s": float(m.opt.timestep), "solver": body.settings.solver,
+        "iterations": int(m.opt.iterations), "ls_iterations": int(m.opt.ls_iterations),
+        "contact_spheres_per_foot": int(body.contact_geoms.shape[1]), "legs": list(LEGS),
+        "muscles": muscle.standing_card(),
+    }
+    if a.json:
+        print(json.dumps(card, indent=2))
+        return 0
+    from rich.console import Console
+    from rich.table import Table
+
+    con = Console()
+    con.print(f"[bold]{card['model']}[/]  mass {card['mass_kg']:.2f} kg  timestep {card['timestep_s'] * 1e3:g} ms  "
+              f"solver {card['solver']} ({card['iterations']}/{card['ls_iterations']} it)")
+    con.print("dofs: " + ", ".join(dofs))
+    t = Table(title="22 muscle-tendon units (standing pose, tendon at slack)")
+    for c in ("name", "side", "F_max N", "l_opt m", "l_slack m", "l̃ standing", "moment arms (cm)"):
+        t.add_column(c)
+    for mu in card["muscles"]:
+        arms = ", ".join(f"{k} {v:.2f}" for k, v in mu["moment_arm_cm_standing"].items())
+        t.add_row(mu["name"], mu["side"], f"{mu['F_max']:g}", f"{mu['l_opt']:g}", f"{mu['l_slack']:g}",
+                  f"{mu['lce_norm_standing']:.3f}", arms)
+    con.print(t)
+    return 0
+
+
+def _cmd_params(a: argparse.Namespace) -> int:
+    from reflexjax import params as prm
+
+    if a.params_cmd == "show":
+        raw = prm.default_raw() if a.file is None else prm.load_json(a.file)
+        print(prm.format_table(raw, as_json=a.json))
+        return 0
+    raw = prm.load_json(a.file)
+    print(f"{a.file}: ok ({prm.N_PARAMS} parameters{', separate left/right sets' if raw.ndim == 2 else ''})")
+    return 0
+
+
+def _load_cfg(path: str | None):
+    from reflexjax.config import Config, load_config
+
+    return Config() if path is None else load_config(path)
+
+
+def _cmd_optimize(a: argparse.Namespace) -> int:
+    from reflexjax.config import override
+    from reflexjax.optimize import Optimizer
+
+    cfg = _load_cfg(a.config)
+    if a.generations is not None:
+        cfg = override(cfg, "optimizer", generations=a.generations)
+    out = Path(a.out) if a.out else Path("runs") / cfg.run.name
+    opt = Optimizer(cfg, out)
+    res = opt.run(resume=a.resume)
+    print(json.dumps(res, indent=2))
+    return 0
+
+
+def _cmd_evaluate(a: argparse.Namespace) -> int:
+    from reflexjax import params as prm
+    from reflexjax.optimize import build_rollout, evaluate_raw, summary_dict
+
+    cfg = _load_cfg(a.config)
+    raw = prm.load_json(a.params)
+    if a.duration is not None and not a.duration > 0:
+        from reflexjax.errors import UserError
+
+        raise UserError(f"--duration must be positive, got {a.duration}")
+    ro = build_rollout(cfg, duration=a.duration)
+    s = evaluate_raw(ro, raw)
+    res = summary_dict(s, cfg.evaluation.v_tgt)
+    res["metabolic_model"] = cfg.evaluation.metabolic
+    res["params"] = a.params
+    if a.json:
+        print(json.dumps(res))
+    else:
+        for k, v in res.items():
+            print(f"{k:>18}: {v}")
+    return 0
+
+
+def _cmd_report(a: argparse.Namespace) -> int:
+    from reflexjax.report import report_command
+
+    return report_command(a.source, a.out, a.config, a.duration)
+
+
+def _cmd_render(a: argparse.Namespace) -> int:
+    from reflexjax.render import render_command
+
+    return render_command(a.params, a.out, a.config, a.duration)
+
+
+def _cmd_demo(a: argparse.Namespace) -> int:
+    from reflexjax.report import demo_command
+
+    return demo_command(a.out, a.duration)
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="reflexjax", description=__doc__)
+    sub = p.add_subparsers(dest="cmd", required=True)
+    q = sub.add_parser("info", help="describe the assembled model (model card)")
+    q.add_argument("--json", action="store_true")
+    q.add_argument("--variant", default="3d", choices=["3d", "2d"])
+    q.set_defaults(fn=_cmd_info)
+    q = sub.add_parser("params", help="show or check a parameter file")
+    ps = q.add_subparsers(dest="params_cmd", required=True)
+    s = ps.add_parser("show")
+    s.add_argument("file", nargs="?")
+    s.add_argument("--json", action="store_true")
+    s = ps.add_parser("check")
+    s.add_argument("file")
+    q.set_defaults(fn=_cmd_params)
+    q = sub.add_parser("optimize", help="run CMA-ES on a TOML config")
+    q.add_argument("config")
+    q.add_argument("--out")
+    q.add_argument("--generations", type=int)
+    q.add_argument("--resume", action="store_true")
+    q.set_defaults(fn=_cmd_optimize)
+    q = sub.add_parser("evaluate", help="evaluate a parameter file")
+    q.add_argument("params")
+    q.add_argument("--config")
+    q.add_argument("--duration", type=float)
+    q.add_argument("--json", action="store_true")
+    q.set_defaults(fn=_cmd_evaluate)
+    q = sub.add_parser("report", help="gait-cycle figures and summary of a run or parameter file")
+    q.add_argument("source")
+    q.add_argument("--out", required=True)
+    q.add_argument("--config")
+    q.add_argument("--duration", type=float)
+    q.set_defaults(fn=_cmd_report)
+    q = sub.add_parser("render", help="render a video of a parameter file")
+    q.add_argument("params")
+    q.add_argument("--out", required=True)
+    q.add_argument("--config")
+    q.add_argument("--duration", type=float)
+    q.set_defaults(fn=_cmd_render)
+    q = sub.add_parser("demo", help="the main job: evaluate, report and render the shipped gait")
+    q.add_argument("--out", default="out/demo")
+    q.add_argument("--duration", type=float, default=20.0)
+    q.set_defaults(fn=_cmd_demo)
+    return p
+
+
+def main(argv: list[str] | None = None) -> int:
+    import reflexjax  # noqa: F401  (silences MJX's import message)
+    from reflexjax.errors import UserError
+
+    parser = build_parser()
+    a = parser.parse_args(argv)
+    try:
+        return int(a.fn(a) or 0)
+    except UserError as e:
+        print(f"reflexjax: error: {e}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print("reflexjax: interrupted (resume with --resume)", file=sys.stderr)
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,245 @@
+"""Experiment configuration: TOML files validated before anything compiles.
+
+A config has the sections ``[run]``, ``[body]``, ``[initial]``, ``[controller]``, ``[evaluation]`` and
+``[optimizer]``; every key has a default (the embedded default is CPU-sized). Unknown keys, wrong
+types, impossible values and missing files raise :class:`~reflexjax.errors.UserError` with one line
+that names the file and the key.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import difflib
+import tomllib
+from pathlib import Path
+from typing import Any
+
+from reflexjax import delay as dl
+from reflexjax.body import InitialCondition, SolverSettings
+from reflexjax.errors import UserError
+
+STRATEGIES = ("cma_es", "sep_cma_es", "open_es")
+RESTARTS = ("none", "ipop", "bipop")
+
+
+@dataclasses.dataclass(frozen=True)
+class RunCfg:
+    name: str = "run"
+    seed: int = 0
+
+
+@dataclasses.dataclass(frozen=True)
+class BodyCfg:
+    variant: str = "3d"  # "3d" or "2d" (sagittal)
+    timestep: float = 0.0005  # s, control = physics step; must realise every delay of spec §3
+    muscle_substeps: int = 1
+    solver: str = "Newton"
+    iterations: int = 4
+    ls_iterations: int = 8
+    contact_timeconst: float = 0.015
+    friction: float = 0.9
+
+    def settings(self) -> SolverSettings:
+        return SolverSettings(timestep=self.timestep, solver=self.solver, iterations=self.iterations,
+                              ls_iterations=self.ls_iterations, contact_timeconst=self.contact_timeconst,
+                              friction=self.friction)
+
+
+@dataclasses.dataclass(frozen=True)
+class ControllerCfg:
+    m4_wiring: str = "sg_code"  # "paper" or "sg_code" (spec §10.1)
+    init_params: str = "default"  # "default" = shipped param_02cm, or a JSON file (relative to the config)
+
+
+@dataclasses.dataclass(frozen=True)
+class EvalCfg:
+    duration: float = 20.0  # s per evaluation
+    v_tgt: float = 1.2  # m/s
+    metabolic: str = "umberger2003"
+    fall_height: float = 0.8
+    chunk: float = 1.0
+
+
+@dataclasses.dataclass(frozen=True)
+class OptCfg:
+    strategy: str = "cma_es"
+    population: int = 16
+    generations: int = 400
+    sigma0: float = 0.05  # initial step size on the raw multipliers p (spec §6.2)
+    restarts: str = "none"
+    max_restarts: int = 4
+    checkpoint_every: int = 10
+    learning_rate: float = 0.05  # open_es: optax Adam learning rate
+
+
+@dataclasses.dataclass(frozen=True)
+class Config:
+    run: RunCfg = RunCfg()
+    body: BodyCfg = BodyCfg()
+    initial: InitialCondition = InitialCondition()
+    controller: ControllerCfg = ControllerCfg()
+    evaluation: EvalCfg = EvalCfg()
+    optimizer: OptCfg = OptCfg()
+    source: str = "<embedded default>"
+
+    def to_dict(self) -> dict[str, Any]:
+        d = dataclasses.asdict(self)
+        d.pop("source")
+        return d
+
+
+SECTIONS = {f.name: f.type for f in dataclasses.fields(Config) if f.name != "source"}
+_SECTION_CLS = {
+    "run": RunCfg, "body": BodyCfg, "initial": InitialCondition, "controller": ControllerCfg,
+    "evaluation": EvalCfg, "optimizer": OptCfg,
+}
+
+
+def _closest(name: str, options) -> str:
+    m = difflib.get_close_matches(name, list(options), n=1)
+    return f" (did you mean '{m[0]}'?)" if m else ""
+
+
+def _typed(value: Any, default: Any, where: str) -> Any:
+    if isinstance(default, bool):
+        if not isinstance(value, bool):
+            raise UserError(f"{where}: expected true/false, got {value!r}")
+        return value
+    if isinstance(default, int):
+        if isinstance(value, bool) or not isinstance(value, int):
+            raise UserError(f"{where}: expected an integer, got {value!r}")
+        return value
+    if isinstance(default, float):
+        if isinstance(value, bool) or not isinstance(value, int | float):
+            raise UserError(f"{where}: expected a number, got {value!r}")
+        return float(value)
+    if isinstance(default, str):
+        if not isinstance(value, str):
+            raise UserError(f"{where}: expected a string, got {value!r}")
+        return value
+    raise UserError(f"{where}: unsupported value {value!r}")
+
+
+def from_dict(data: dict[str, Any], source: str = "<dict>", base_dir: Path | None = None) -> Config:
+    """Build and validate a :class:`Config` from plain data (e.g. parsed TOML)."""
+    sections: dict[str, Any] = {}
+    for sec, body in data.items():
+        if sec not in _SECTION_CLS:
+            raise UserError(f"{source}: unknown section [{sec}]{_closest(sec, _SECTION_CLS)}")
+        if not isinstance(body, dict):
+            raise UserError(f"{source}: [{sec}] must be a table of keys")
+        cls = _SECTION_CLS[sec]
+        defaults = cls()
+        names = {f.name for f in dataclasses.fields(cls)}
+        vals = {}
+        for key, value in body.items():
+            if key not in names:
+                raise UserError(f"{source}: unknown key '{key}' in [{sec}]{_closest(key, names)}")
+            vals[key] = _typed(value, getattr(defaults, key), f"{source}: [{sec}] {key}")
+        sections[sec] = cls(**vals)
+    cfg = Config(**sections, source=source)
+    validate(cfg, base_dir)
+    return cfg
+
+
+def validate(cfg: Config, base_dir: Path | None = None) -> None:
+    """Check values that types alone cannot (raises :class:`UserError`, one line)."""
+    src = cfg.source
+
+    def bad(sec: str, key: str, msg: str) -> None:
+        raise UserError(f"{src}: [{sec}] {key} {msg}")
+
+    b, e, o, c = cfg.body, cfg.evaluation, cfg.optimizer, cfg.controller
+    if b.variant not in ("3d", "2d"):
+        bad("body", "variant", f"must be '3d' or '2d', got {b.variant!r}")
+    if not b.timestep > 0:
+        bad("body", "timestep", f"must be positive, got {b.timestep}")
+    for delay_s in (dl.T_S, dl.T_M, dl.T_L, dl.T_SS, dl.T_SS + dl.T_S):
+        try:
+            dl.steps_for(delay_s, b.timestep)
+        except UserError as err:
+            bad("body", "timestep", f"= {b.timestep * 1e3:g} ms: {err}")
+    if b.muscle_substeps < 1:
+        bad("body", "muscle_substeps", f"must be >= 1, got {b.muscle_substeps}")
+    if b.solver not in ("Newton", "CG"):
+        bad("body", "solver", f"must be 'Newton' or 'CG', got {b.solver!r}")
+    if b.iterations < 1 or b.ls_iterations < 1:
+        bad("body", "iterations", "and ls_iterations must be >= 1")
+    if not b.contact_timeconst > 2 * b.timestep:
+        bad("body", "contact_timeconst", f"must exceed 2 x timestep ({2 * b.timestep:g} s)")
+    if not 0 < b.friction <= 3:
+        bad("body", "friction", f"must be in (0, 3], got {b.friction}")
+    if c.m4_wiring not in ("paper", "sg_code"):
+        bad("controller", "m4_wiring", f"must be 'paper' or 'sg_code', got {c.m4_wiring!r}")
+    if c.init_params != "default":
+        p = resolve(c.init_params, base_dir)
+        if not p.is_file():
+            bad("controller", "init_params", f"file not found: {p}")
+    if not e.duration > 0:
+        bad("evaluation", "duration", f"must be positive, got {e.duration}")
+    if e.duration > 3600:
+        bad("evaluation", "duration", f"must be at most 3600 s, got {e.duration}")
+    if not e.chunk > 0:
+        bad("evaluation", "chunk", f"must be positive, got {e.chunk}")
+    if e.v_tgt < 0 or e.v_tgt > 10:
+        bad("evaluation", "v_tgt", f"must be in [0, 10] m/s, got {e.v_tgt}")
+    from reflexjax.metabolic import MODELS
+
+    if e.metabolic not in MODELS:
+        bad("evaluation", "metabolic", f"must be one of {sorted(MODELS)}, got {e.metabolic!r}")
+    if not 0.2 < e.fall_height < 1.3:
+        bad("evaluation", "fall_height", f"must be in (0.2, 1.3) m, got {e.fall_height}")
+    if o.strategy not in STRATEGIES:
+        bad("optimizer", "strategy", f"must be one of {STRATEGIES}, got {o.strategy!r}")
+    if o.population < 2:
+        bad("optimizer", "population", f"must be >= 2, got {o.population}")
+    if o.generations < 1:
+        bad("optimizer", "generations", f"must be >= 1, got {o.generations}")
+    if not o.sigma0 > 0:
+        bad("optimizer", "sigma0", f"must be positive, got {o.sigma0}")
+    if o.restarts not in RESTARTS:
+        bad("optimizer", "restarts", f"must be one of {RESTARTS}, got {o.restarts!r}")
+    if o.checkpoint_every < 1:
+        bad("optimizer", "checkpoint_every", f"must be >= 1, got {o.checkpoint_every}")
+    if not o.learning_rate > 0:
+        bad("optimizer", "learning_rate", f"must be positive, got {o.learning_rate}")
+    ic = cfg.initial
+    if not -5 <= ic.speed <= 10:
+        bad("initial", "speed", f"must be in [-5, 10] m/s, got {ic.speed}")
+
+
+def resolve(path: str, base_dir: Path | None) -> Path:
+    p = Path(path)
+    if not p.is_absolute() and base_dir is not None:
+        p = base_dir / p
+    return p
+
+
+def load_config(path: str | Path) -> Config:
+    """Read and validate a TOML config file."""
+    p = Path(path)
+    if not p.is_file():
+        raise UserError(f"config file not found: {p}")
+    try:
+        data = tomllib.loads(p.read_text())
+    except tomllib.TOMLDecodeError as err:
+        raise UserError(f"{p}: invalid TOML ({err})") from None
+    except UnicodeDecodeError:
+        raise UserError(f"{p}: not a text file") from None
+    return from_dict(data, source=str(p), base_dir=p.parent)
+
+
+def override(cfg: Config, section: str, **kw: Any) -> Config:
+    """A copy of ``cfg`` with some keys of one section replaced (re-validated)."""
+    sec = dataclasses.replace(getattr(cfg, section), **kw)
+    new = dataclasses.replace(cfg, **{section: sec})
+    validate(new)
+    return new
+
+
+def init_params_path(cfg: Config) -> Path | None:
+    """The resolved init_params file of a loaded config, or None for the shipped vector."""
+    if cfg.controller.init_params == "default":
+        return None
+    base = Path(cfg.source).parent if cfg.source and not cfg.source.startswith("<") else None
+    return resolve(cfg.controller.init_params, base)

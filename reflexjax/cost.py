@@ -1,0 +1,41 @@
+"""The optimisation objective, eqn (1) of the paper (spec §7.1).
+
+    J = 2 c0 − x_fall                      if the model falls          (a)
+    J = c0 + d_steady                      if it does not walk steadily (b)
+    J = 100 ‖v_avg − v_tgt‖ + C_E          if it walks steadily         (c)
+
+Every branch is clipped to a band so that (a) > (b) > (c) holds for all inputs, and any non-finite
+value becomes the worst fall cost: a diverged world can never win a CMA-ES generation.
+"""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+
+from reflexjax.rollout import Summary
+
+C0 = 1.0e5  # spec §7.1 [R]: any c0 above the largest x_fall + d_steady orders the branches
+X_MAX = 1.0e4  # |x_fall| band (m): (a) ∈ [2c0 − X_MAX, 2c0 + X_MAX]
+D_MAX = 1.0e4  # d_steady band (m): (b) ∈ [c0, c0 + D_MAX]
+WORST = 2 * C0 + X_MAX
+
+
+def cost_eqn1(s: Summary, v_tgt: jax.Array | float, c0: float = C0) -> jax.Array:
+    """Eqn (1) for one summary (or a batch); ``v_tgt`` is the forward target speed (m/s) or a 2-vector.
+
+    Ordering: (a) ≥ 2c0 − X_MAX > c0 + D_MAX ≥ (b) ≥ c0 > c0 − 1 ≥ (c), since X_MAX + D_MAX < c0.
+    """
+    v_tgt = jnp.asarray(v_tgt, jnp.float32)
+    if v_tgt.ndim == 0:
+        v_tgt = jnp.stack([v_tgt, 0.0 * v_tgt])
+    a = 2 * c0 - jnp.clip(s.distance, -X_MAX, X_MAX)
+    b = c0 + jnp.clip(s.d_steady, 0.0, D_MAX)
+    c = jnp.clip(100.0 * jnp.linalg.norm(s.v_avg - v_tgt, axis=-1) + s.cost_of_transport, 0.0, c0 - 1.0)
+    j = jnp.where(s.fell, a, jnp.where(s.steady, c, b))
+    return jnp.where(jnp.isfinite(j), j, WORST)
+
+
+def branch(cost: jax.Array, c0: float = C0) -> jax.Array:
+    """0 = steady walking (c), 1 = not steady (b), 2 = fell (a), read back from a cost value."""
+    return jnp.where(cost < c0, 0, jnp.where(cost < 2 * c0 - X_MAX, 1, 2))

@@ -1,0 +1,359 @@
+"""CMA-ES (evosax) over the 82 raw control multipliers, one jitted call per generation (spec §7.3).
+
+A generation is ``ask → clip to bounds → one batched rollout of the whole population → eqn (1) →
+tell``, compiled once. The host loop only logs, checkpoints (orbax) and handles IPOP/BIPOP restarts.
+Keys are derived as ``fold_in(seed_key, restart, generation)``, so a resumed run reproduces exactly
+the generations an uninterrupted run would have produced.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import math
+import shutil
+import sys
+import time
+from pathlib import Path
+from typing import Any
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import optax
+from evosax.algorithms import CMA_ES, Open_ES, Sep_CMA_ES
+
+from reflexjax import params as prm
+from reflexjax.body import load_body
+from reflexjax.config import Config, init_params_path
+from reflexjax.cost import C0, cost_eqn1
+from reflexjax.errors import UserError
+from reflexjax.rollout import Rollout, RolloutConfig, Summary
+
+LOG_NAME = "log.jsonl"
+CKPT_DIR = "checkpoints"
+
+
+def rollout_config(cfg: Config) -> RolloutConfig:
+    e = cfg.evaluation
+    return RolloutConfig(duration=e.duration, muscle_substeps=cfg.body.muscle_substeps, chunk=e.chunk,
+                         m4_wiring=cfg.controller.m4_wiring, metabolic=e.metabolic, fall_height=e.fall_height)
+
+
+def build_rollout(cfg: Config, duration: float | None = None) -> Rollout:
+    """The body and rollout of a config (``duration`` overrides the evaluation length)."""
+    body = load_body(cfg.body.variant, cfg.body.settings())
+    rc = rollout_config(cfg)
+    if duration is not None:
+        rc = dataclasses.replace(rc, duration=duration)
+    return Rollout(body, rc, cfg.initial)
+
+
+def initial_raw(cfg: Config) -> np.ndarray:
+    p = init_params_path(cfg)
+    raw = prm.default_raw() if p is None else prm.load_json(p)
+    if raw.ndim == 2:
+        raise UserError(f"{p}: separate left/right sets cannot seed a symmetric optimisation")
+    return raw
+
+
+def make_strategy(cfg: Config, population: int, x0: jax.Array):
+    o = cfg.optimizer
+    if o.strategy == "cma_es":
+        s = CMA_ES(population, x0)
+        p = s.default_params.replace(std_init=o.sigma0)
+    elif o.strategy == "sep_cma_es":
+        s = Sep_CMA_ES(population, x0)
+        p = s.default_params.replace(std_init=o.sigma0)
+    else:
+        pop = population + (population % 2)
+        s = Open_ES(pop, x0, optimizer=optax.adam(o.learning_rate),
+                    std_schedule=optax.constant_schedule(o.sigma0))
+        p = s.default_params
+    return s, p
+
+
+@dataclasses.dataclass
+class GenStats:
+    generation: int
+    best: float
+    median: float
+    sigma: float
+    fallen: int
+    steady: int
+    best_speed: float
+    best_cot: float
+    wall_s: float
+    steps_per_s: float
+    restart: int
+    population: int
+
+
+class Optimizer:
+    """One optimisation run (CMA-ES by default) with checkpoints and a JSONL log."""
+
+    def __init__(self, cfg: Config, out_dir: Path, rollout: Rollout | None = None):
+        self.cfg = cfg
+        self.out = Path(out_dir)
+        self.rollout = rollout or build_rollout(cfg)
+        self.batch = self.rollout.make_batch_fn()
+        self.x0 = jnp.asarray(initial_raw(cfg), jnp.float32)
+        self.v_tgt = cfg.evaluation.v_tgt
+        self._gen_fns: dict[int, Any] = {}
+
+    # -- the jitted generation ---------------------------------------------------------------------
+    def gen_fn(self, population: int):
+        if population in self._gen_fns:
+            return self._gen_fns[population]
+        strat, sparams = make_strategy(self.cfg, population, self.x0)
+        batch, v_tgt = self.batch, self.v_tgt
+
+        def generation(state, key):
+            k_ask, k_tell = jax.random.split(key)
+            pop, state = strat.ask(k_ask, state, sparams)
+            pop = prm.clip_raw(pop)
+            summ = batch(pop)
+            fit = cost_eqn1(summ, v_tgt)
+            state, _ = strat.tell(k_tell, pop, fit, state, sparams)
+            return state, pop, fit, summ
+
+        fns = (strat, sparams, jax.jit(generation))
+        self._gen_fns[population] = fns
+        return fns
+
+    def init_state(self, population: int, restart: int, mean: jax.Array):
+        strat, sparams, _ = self.gen_fn(population)
+        key = jax.random.fold_in(jax.random.fold_in(jax.random.key(self.cfg.run.seed), restart), 10**6)
+        return strat.init(key, mean, sparams)
+
+    def key(self, restart: int, generation: int) -> jax.Array:
+        return jax.random.fold_in(jax.random.fold_in(jax.random.key(self.cfg.run.seed), restart), generation)
+
+    # -- checkpoints ---------------------------------------------------------------------------------
+    def _ckpt_path(self) -> Path:
+        return self.out / CKPT_DIR
+
+    def save_checkpoint(self, host: dict[str, Any], state) -> None:
+        import orbax.checkpoint as ocp
+
+        d = self._ckpt_path()
+        d.mkdir(parents=True, exist_ok=True)
+        g = host["generation"]
+        target = (d / f"gen_{g:06d}").resolve()
+        tmp = target.with_name(target.name + ".tmp")
+        if tmp.exists():
+            shutil.rmtree(tmp)
+        ckptr = ocp.StandardCheckpointer()
+        ckptr.save(tmp / "state", jax.tree.map(np.asarray, state))
+        ckptr.wait_until_finished()
+        (tmp / "host.json").write_text(json.dumps(host))
+        if target.exists():
+            shutil.rmtree(target)
+        tmp.rename(target)
+        for old in sorted(d.glob("gen_*"))[:-2]:  # keep the last two
+            if old != target and not old.name.endswith(".tmp"):
+                shutil.rmtree(old, ignore_errors=True)
+
+    def latest_checkpoint(self) -> Path | None:
+        d = self._ckpt_path()
+        if not d.is_dir():
+            return None
+        cands = sorted(p for p in d.glob("gen_*") if not p.name.endswith(".tmp") and (p / "host.json").is_file())
+        return cands[-1] if cands else None
+
+    def load_checkpoint(self, path: Path):
+        import orbax.checkpoint as ocp
+
+        host = json.loads((path / "host.json").read_text())
+        like = self.init_state(host["population"], host["restart"], self.x0)
+        abstract = jax.tree.map(lambda a: jax.ShapeDtypeStruct(np.shape(a), np.asarray(a).dtype), like)
+        state = ocp.StandardCheckpointer().restore(path.resolve() / "state", abstract)
+        state = jax.tree.map(jnp.asarray, state)
+        return host, state
+
+    # -- main loop -------------------------------------------------------------------------------------
+    def run(self, generations: int | None = None, resume: bool = False, progress: bool | None = None,
+            stop_after: int | None = None) -> dict[str, Any]:
+        """Run (or resume) the optimisation; returns the summary dict. ``stop_after`` interrupts after
+        that many generations of this call (tests use it to simulate a crash)."""
+        cfg, o = self.cfg, self.cfg.optimizer
+        total = generations if generations is not None else o.generations
+        self.out.mkdir(parents=True, exist_ok=True)
+        log_path = self.out / LOG_NAME
+        host = {"generation": 0, "restart": 0, "population": o.population, "gen_in_restart": 0,
+                "best_cost": float("inf"), "best_params": np.asarray(self.x0).tolist(), "wall_s": 0.0,
+                "best_restart_cost": float("inf"), "stagnant": 0, "restart_small_budget": 0}
+        state = None
+        if resume:
+            ck = self.latest_checkpoint()
+            if ck is not None:
+                host, state = self.load_checkpoint(ck)
+                _truncate_log(log_path, host["generation"])
+            else:
+                print(f"no checkpoint in {self._ckpt_path()}; starting fresh", file=sys.stderr)
+                resume = False
+        if not resume:
+            if log_path.exists():
+                log_path.unlink()
+            if self._ckpt_path().exists():
+                shutil.rmtree(self._ckpt_path())
+            state = self.init_state(host["population"], 0, self.x0)
+        (self.out / "config.json").write_text(json.dumps(cfg.to_dict(), indent=2))
+        bar = _Progress(total, host["generation"], progress)
+        done_here = 0
+        try:
+            while host["generation"] < total:
+                g = host["generation"]
+                strat, sparams, gen = self.gen_fn(host["population"])
+                t0 = time.perf_counter()
+                state, pop, fit, summ = gen(state, self.key(host["restart"], host["gen_in_restart"]))
+                fit = np.asarray(jax.block_until_ready(fit))
+                wall = time.perf_counter() - t0
+                stats = self._stats(g + 1, host, state, pop, fit, summ, wall)
+                host["generation"] = g + 1
+                host["gen_in_restart"] += 1
+                host["wall_s"] += wall
+                with log_path.open("a") as f:
+                    f.write(json.dumps(dataclasses.asdict(stats)) + "\n")
+                bar.update(stats, host["best_cost"])
+                self._maybe_restart(host, state, stats)
+                if host.pop("_reset", False):
+                    state = self.init_state(host["population"], host["restart"], jnp.asarray(host["best_params"]))
+                if host["generation"] % o.checkpoint_every == 0 or host["generation"] == total:
+                    self.save_checkpoint(host, state)
+                done_here += 1
+                if stop_after is not None and done_here >= stop_after:
+                    break
+        finally:
+            bar.close()
+        if host["generation"] >= total:
+            return self.finish(host)
+        return {"interrupted_at": host["generation"]}
+
+    def _stats(self, gen_no, host, state, pop, fit, summ: Summary, wall) -> GenStats:
+        i = int(np.argmin(fit))
+        if fit[i] < host["best_cost"]:
+            host["best_cost"] = float(fit[i])
+            host["best_params"] = np.asarray(pop[i]).tolist()
+        std = np.asarray(state.std)
+        steps = float(np.asarray(summ.steps_executed).sum())
+        return GenStats(
+            generation=gen_no, best=float(fit[i]), median=float(np.median(fit)), sigma=float(np.mean(std)),
+            fallen=int(np.asarray(summ.fell).sum()), steady=int(np.asarray(summ.steady).sum()),
+            best_speed=float(np.asarray(summ.speed)[i]), best_cot=float(np.asarray(summ.cost_of_transport)[i]),
+            wall_s=wall, steps_per_s=steps / max(wall, 1e-9), restart=host["restart"], population=len(fit),
+        )
+
+    def _maybe_restart(self, host, state, stats: GenStats) -> None:
+        """IPOP / BIPOP restarts (Hansen 2009) on step-size collapse or stagnation."""
+        o = self.cfg.optimizer
+        if o.restarts == "none" or host["restart"] >= o.max_restarts:
+            return
+        if stats.best < host["best_restart_cost"] - 1e-6:
+            host["best_restart_cost"], host["stagnant"] = stats.best, 0
+        else:
+            host["stagnant"] += 1
+        collapsed = stats.sigma < 1e-3 * o.sigma0
+        if not (collapsed or host["stagnant"] >= 30):
+            return
+        host["restart"] += 1
+        large = o.population * 2 ** host["restart"]
+        if o.restarts == "ipop" or host["restart"] % 2 == 1:
+            host["population"] = large
+        else:  # BIPOP: interleave small random populations
+            rng = np.random.default_rng(self.cfg.run.seed + host["restart"])
+            host["population"] = max(2, int(o.population * (large / o.population) ** (rng.uniform() ** 2)))
+        host["gen_in_restart"] = 0
+        host["best_restart_cost"] = float("inf")
+        host["stagnant"] = 0
+        host["_reset"] = True
+
+    def finish(self, host: dict[str, Any]) -> dict[str, Any]:
+        best = np.asarray(host["best_params"], np.float32)
+        s = evaluate_raw(self.rollout, best)
+        meta = {"source": "reflexjax optimize", "config": self.cfg.source, "generations": host["generation"],
+                "cost": host["best_cost"]}
+        prm.save_json(self.out / "best_params.json", best, meta=meta)
+        summary = {
+            **summary_dict(s, self.v_tgt),
+            "metabolic_model": self.cfg.evaluation.metabolic,
+            "generations": host["generation"], "population": self.cfg.optimizer.population,
+            "strategy": self.cfg.optimizer.strategy, "restarts": host["restart"],
+            "wall_time_s": host["wall_s"], "device": device_name(), "config": self.cfg.source,
+            "best_cost_during_run": host["best_cost"],
+        }
+        (self.out / "summary.json").write_text(json.dumps(summary, indent=2))
+        return summary
+
+
+def device_name() -> str:
+    d = jax.devices()[0]
+    return f"{d.platform}:{getattr(d, 'device_kind', '')}".rstrip(":")
+
+
+def evaluate_raw(rollout: Rollout, raw: np.ndarray | jax.Array, fn=None) -> Summary:
+    """Evaluate one parameter set (82,) or (2, 82) in one world; returns an unbatched Summary."""
+    fn = fn or rollout.make_batch_fn()
+    s = fn(jnp.asarray(raw, jnp.float32)[None])
+    return jax.tree.map(lambda a: np.asarray(a)[0], s)
+
+
+def summary_dict(s: Summary, v_tgt: float) -> dict[str, Any]:
+    """The JSON record of one evaluation (``reflexjax evaluate --json``)."""
+    cost = float(cost_eqn1(jax.tree.map(jnp.asarray, s), v_tgt))
+    f = lambda x: float(np.asarray(x))
+    return {
+        "fell": bool(s.fell), "fall_time_s": f(s.fall_time) if bool(s.fell) else None,
+        "distance_m": f(s.distance), "duration_s": f(s.duration), "steady": bool(s.steady),
+        "steps": int(s.steps), "speed_mps": f(s.speed), "v_avg_mps": [f(v) for v in np.asarray(s.v_avg)],
+        "cost_of_transport": f(s.cost_of_transport), "cot_total": f(s.cot_total), "energy_J": f(s.energy),
+        "d_steady_m": f(s.d_steady), "cost": cost, "cost_branch": _branch_name(cost), "v_tgt": v_tgt,
+    }
+
+
+def _branch_name(cost: float) -> str:
+    return "steady" if cost < C0 else ("not_steady" if cost < 2 * C0 - 1e4 else "fell")
+
+
+def _truncate_log(path: Path, generation: int) -> None:
+    if not path.exists():
+        return
+    keep = [ln for ln in path.read_text().splitlines() if ln.strip() and json.loads(ln)["generation"] <= generation]
+    path.write_text("".join(ln + "\n" for ln in keep))
+
+
+class _Progress:
+    """A rich progress bar on a terminal, plain log lines otherwise."""
+
+    def __init__(self, total: int, start: int, enabled: bool | None):
+        self.total = total
+        self.tty = sys.stderr.isatty() if enabled is None else enabled
+        self.t0 = time.perf_counter()
+        self.start = start
+        if self.tty:
+            from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
+
+            self.p = Progress(TextColumn("[bold]gen {task.completed}/{task.total}"), BarColumn(),
+                              TextColumn("{task.fields[info]}"), TimeElapsedColumn(), TimeRemainingColumn())
+            self.p.start()
+            self.task = self.p.add_task("opt", total=total, completed=start, info="")
+
+    def update(self, s: GenStats, best_so_far: float) -> None:
+        info = (f"best {best_so_far:.4g} med {s.median:.4g} σ {s.sigma:.3g} fell {s.fallen}/{s.population} "
+                f"steady {s.steady} v {s.best_speed:.2f}")
+        if self.tty:
+            self.p.update(self.task, completed=s.generation, info=info)
+        else:
+            el = time.perf_counter() - self.t0
+            rate = el / max(s.generation - self.start, 1)
+            eta = rate * (self.total - s.generation)
+            print(f"gen {s.generation}/{self.total} {info} wall {s.wall_s:.2f}s eta {eta:.0f}s",
+                  file=sys.stderr, flush=True)
+
+    def close(self) -> None:
+        if self.tty:
+            self.p.stop()
+
+
+def nan_safe(x: float) -> float | None:
+    return None if (x is None or not math.isfinite(x)) else x

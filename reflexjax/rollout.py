@@ -1,0 +1,389 @@
+"""Rollouts: one pure control/physics step, ``lax.scan`` over time, ``vmap`` over worlds (spec §4.8).
+
+Per step (spec §4.8): sensors → delay lines → supraspinal → spinal → efferent delays → muscles →
+generalised forces → ``mjx.step`` → metrics. A world that falls (or whose state stops being finite)
+is frozen at its last good state and stops accumulating; the batched run proceeds in chunks and stops
+early once every world has fallen.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from collections.abc import Callable
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+from flax import struct
+from mujoco import mjx
+
+from reflexjax import delay as dl
+from reflexjax import muscle as mus
+from reflexjax import params as prm
+from reflexjax import spinal as sp
+from reflexjax import supraspinal as ss
+from reflexjax.body import Body, InitialCondition, generalized_force, initial_qpos_qvel, soft_limit_torque
+from reflexjax.metabolic import MODELS as METABOLIC_MODELS
+from reflexjax.sensors import Sensors, filter_load, heading_axes, read_sensors
+
+N_RING = 7  # touch-downs kept: six steps need seven touch-downs
+
+
+@dataclasses.dataclass(frozen=True)
+class RolloutConfig:
+    """Static settings of a rollout (hashable; changing one recompiles)."""
+
+    duration: float = 20.0  # s of simulated time per evaluation
+    muscle_substeps: int = 1  # explicit muscle sub-steps per control step
+    chunk: float = 1.0  # s per scan chunk between early-stop checks
+    m4_wiring: str = "sg_code"
+    metabolic: str = "umberger2003"
+    fall_height: float = 0.8  # trunk CoM below this height above the ground = fall (m)
+    min_swing: float = 0.1  # s a leg must be airborne before a new contact counts as a touch-down
+    steady_tol: float = 0.10  # m, landmark-distance sum below which a step is steady (spec §7.1)
+    steady_steps: int = 6
+    hip_load: bool = True  # leg load from the hip reaction force (else GRF − leg weight)
+
+    def n_steps(self, dt: float) -> int:
+        return int(round(self.duration / dt))
+
+
+@struct.dataclass
+class Metrics:
+    """Per-world accumulators (spec §7)."""
+
+    alive: jax.Array  # bool
+    fall_step: jax.Array  # int32, step index of the fall (−1 if none)
+    steps: jax.Array  # int32, steps simulated while alive
+    xy0: jax.Array  # (2,) whole-body CoM at the start
+    xy: jax.Array  # (2,) whole-body CoM at the last alive step
+    energy: jax.Array  # J, metabolic energy of all 22 muscles
+    prev_contact: jax.Array  # (2,)
+    air_time: jax.Array  # (2,) s since the leg left the ground
+    n_td: jax.Array  # int32, touch-downs
+    last_lm: jax.Array  # (10, 3) landmarks at the previous touch-down (heading frame, mirrored)
+    steady_count: jax.Array  # int32, consecutive steady steps up to the last touch-down
+    dist_ring: jax.Array  # (steady_steps,) last landmark-distance sums
+    td_t: jax.Array  # (N_RING,) time of the last touch-downs
+    td_xy: jax.Array  # (N_RING, 2) whole-body CoM at them
+    td_E: jax.Array  # (N_RING,) metabolic energy at them
+    td_leg: jax.Array  # (N_RING,) int32 leg that touched down
+
+
+@struct.dataclass
+class RolloutState:
+    """Everything one world carries from step to step."""
+
+    data: mjx.Data
+    muscle: mus.MuscleState
+    mus_sig: jax.Array  # (3, 2, 11) l̃, ṽ, F̃ of the previous step (sources of the afferent lines)
+    spinal: sp.SpinalState
+    aff: dl.DelayLine
+    eff: dl.DelayLine
+    load_f: jax.Array  # (2,) filtered leg load
+    t: jax.Array  # int32 step counter
+    metrics: Metrics
+
+
+@struct.dataclass
+class Summary:
+    """What one evaluation produced (per world)."""
+
+    fell: jax.Array
+    fall_time: jax.Array  # s (duration if not fallen)
+    duration: jax.Array  # s simulated while alive
+    distance: jax.Array  # forward displacement of the whole-body CoM (m)
+    steady: jax.Array
+    steps: jax.Array  # touch-downs
+    v_avg: jax.Array  # (2,) average velocity over the last six steady steps (m/s)
+    speed: jax.Array  # |v_avg| if steady, else mean forward speed
+    cost_of_transport: jax.Array  # J/(kg m) over the last six steady steps (else whole run)
+    cot_total: jax.Array  # J/(kg m) over the whole run
+    energy: jax.Array  # J
+    d_steady: jax.Array  # mean landmark-distance sum of the last six steps (m)
+    steps_executed: jax.Array  # control steps the batched call computed for this world (alive or not)
+
+
+@struct.dataclass
+class Trace:
+    """Recorded signals (one row per record interval) for reports and plots."""
+
+    t: jax.Array
+    phi: jax.Array  # (2, 4)
+    torque: jax.Array  # (2, 4) muscle joint torques
+    grf: jax.Array  # (2, 3)
+    contact: jax.Array  # (2,)
+    A: jax.Array  # (2, 11)
+    stim: jax.Array  # (2, 11) delivered (delayed) stimulation
+    contrib: jax.Array  # (2, 11, 10) module contributions
+    prestim: jax.Array  # (2, 11)
+    trunk: jax.Array  # (3,) pitch, roll, yaw
+    com: jax.Array  # (3,) whole-body CoM
+    qpos: jax.Array
+
+
+# --- afferent channel layout --------------------------------------------------------------------------
+
+def _aff_layout(dt: float) -> tuple[tuple[int, ...], np.ndarray, dict[str, slice]]:
+    """Channel delays (steps), initial values and slices of the afferent delay line (spec §3)."""
+    md = np.tile(np.asarray(dl.muscle_delay_steps(dt)), 2)  # 22, L then R
+    s_trunk = dl.steps_for(dl.T_TRUNK, dt, "t_ss + t_s")
+    s_tgt = dl.steps_for(dl.T_TARGET, dt, "t_ss + t_s")
+    s_ss = dl.steps_for(dl.T_SS, dt, "t_ss")
+    s_m = dl.steps_for(dl.T_M, dt, "t_m")
+    s_s = dl.steps_for(dl.T_S, dt, "t_s")
+    parts = [  # name, size, delay(s), init
+        ("lce", 22, md, 1.0), ("vce", 22, md, 0.0), ("F", 22, md, 0.0),
+        ("stance", 2, s_m, 0.0), ("load", 2, s_s, 0.0),
+        ("theta", 2, s_trunk, 0.0), ("dtheta", 2, s_trunk, 0.0),
+        ("theta_f", 2, s_trunk, 0.0), ("dtheta_f", 2, s_trunk, 0.0),
+        ("alpha_tgt_s", 2, s_tgt, math.radians(70)), ("alpha_tgt_f", 2, s_tgt, math.radians(90)),
+        ("sel_tgt_s", 2, s_ss, math.radians(70)), ("sel_tgt_f", 2, s_ss, math.radians(90)),
+        ("sel_alpha_s", 2, s_m, math.radians(90)), ("sel_alpha_f", 2, s_m, math.radians(90)),
+    ]
+    delays, inits, slices, k = [], [], {}, 0
+    for name, n, d, v in parts:
+        delays.extend(np.broadcast_to(np.asarray(d), (n,)).tolist())
+        inits.extend([v] * n)
+        slices[name] = slice(k, k + n)
+        k += n
+    return tuple(int(x) for x in delays), np.asarray(inits, np.float32), slices
+
+
+def _heading_landmarks(s: Sensors, leg: jax.Array) -> jax.Array:
+    """Landmarks (10, 3) relative to the trunk CoM in the heading frame, right steps mirrored (§7.1)."""
+    fwd = jnp.stack([jnp.cos(s.yaw), jnp.sin(s.yaw), 0.0 * s.yaw])
+    left = jnp.stack([-jnp.sin(s.yaw), jnp.cos(s.yaw), 0.0 * s.yaw])
+    rel = s.landmarks - s.trunk_com  # (2, 5, 3)
+    loc = jnp.stack([rel @ fwd, rel @ left, rel[..., 2]], axis=-1)
+    mirrored = loc[::-1] * jnp.asarray([1.0, -1.0, 1.0])
+    return jnp.where(leg == 1, mirrored, loc).reshape(10, 3)
+
+
+class Rollout:
+    """Compiled-once rollout functions for one body and one static configuration."""
+
+    def __init__(self, body: Body, cfg: RolloutConfig, ic: InitialCondition | None = None):
+        if cfg.metabolic not in METABOLIC_MODELS:
+            from reflexjax.errors import UserError
+
+            raise UserError(f"unknown metabolic model {cfg.metabolic!r}; choose one of {sorted(METABOLIC_MODELS)}")
+        self.body = body
+        self.cfg = cfg
+        self.dt = float(body.mj_model.opt.timestep)
+        self.aff_delays, self.aff_init, self.sl = _aff_layout(self.dt)
+        self.eff_delays = tuple(int(x) for x in np.tile(np.asarray(dl.muscle_delay_steps(self.dt)), 2))
+        self.n_steps = cfg.n_steps(self.dt)
+        self.chunk_steps = max(1, min(self.n_steps, int(round(cfg.chunk / self.dt))))
+        self.ic = ic or InitialCondition()
+        q0, v0 = initial_qpos_qvel(body, self.ic)
+        self.qpos0 = jnp.asarray(q0, jnp.float32)
+        self.qvel0 = jnp.asarray(v0, jnp.float32)
+        self.metabolic = METABOLIC_MODELS[cfg.metabolic]
+        self.mass = body.mass
+
+    # -- initial state ---------------------------------------------------------------------------------
+    def init(self, raw: jax.Array, qpos0: jax.Array | None = None, qvel0: jax.Array | None = None
+             ) -> RolloutState:
+        """Initial state of one world for raw parameters ``raw`` (82,) or (2, 82)."""
+        ctrl = prm.to_control(raw)
+        m = self.body.mjx_model
+        d = mjx.make_data(m)
+        d = d.replace(qpos=self.qpos0 if qpos0 is None else qpos0, qvel=self.qvel0 if qvel0 is None else qvel0)
+        d = mjx.forward(m, d)
+        s = read_sensors(self.body, d, self.cfg.hip_load)
+        mstate = mus.init_state(s.phi)
+        A0 = mstate.A
+        lmtu_sig = jnp.stack([mstate.lce / jnp.asarray(mus.L_OPT, A0.dtype), jnp.zeros_like(A0), jnp.zeros_like(A0)])
+        # efferent buffers: left leg stance prestims, right leg swing prestims (spec §6.2)
+        eff_init = jnp.stack([ctrl.S0st[0], ctrl.S0sw[1]]).reshape(22)
+        eff_init = jnp.clip(eff_init, 0.01, 1.0)
+        xy = s.body_com[:2]
+        met = Metrics(
+            alive=jnp.array(True), fall_step=jnp.array(-1, jnp.int32), steps=jnp.array(0, jnp.int32),
+            xy0=xy, xy=xy, energy=jnp.array(0.0), prev_contact=s.contact,
+            air_time=jnp.where(s.contact > 0, 0.0, 1.0), n_td=jnp.array(0, jnp.int32),
+            last_lm=jnp.zeros((10, 3)), steady_count=jnp.array(0, jnp.int32),
+            dist_ring=jnp.full((self.cfg.steady_steps,), 10.0), td_t=jnp.zeros(N_RING),
+            td_xy=jnp.zeros((N_RING, 2)), td_E=jnp.zeros(N_RING), td_leg=jnp.zeros(N_RING, jnp.int32),
+        )
+        return RolloutState(
+            data=d, muscle=mstate, mus_sig=lmtu_sig, spinal=sp.init_spinal_state(),
+            aff=dl.delay_init(self.aff_delays, jnp.asarray(self.aff_init)),
+            eff=dl.delay_init(self.eff_delays, eff_init), load_f=jnp.zeros(2), t=jnp.array(0, jnp.int32),
+            metrics=met,
+        )
+
+    # -- one step --------------------------------------------------------------------------------------
+    def step(self, st: RolloutState, ctrl: prm.Control, offset: sp.Afferent | None = None,
+             ) -> tuple[RolloutState, tuple]:
+        """Advance one world by one control step; returns the new state and step outputs."""
+        cfg, sl, dt, body = self.cfg, self.sl, self.dt, self.body
+        s = read_sensors(body, st.data, cfg.hip_load)
+        load_f = filter_load(st.load_f, s.load, dt)
+        alpha_s, alpha_f = ss.leg_angles(s.phi)
+        tgt_s, tgt_f = ss.targets(ctrl, ss.FootState(ds=s.ds, vs=s.vs, df=s.df, vf=s.vf, theta=s.theta,
+                                                     theta_f=s.theta_f))
+        two = jnp.ones(2)
+        x = jnp.concatenate([
+            st.mus_sig[0].reshape(22), st.mus_sig[1].reshape(22), st.mus_sig[2].reshape(22),
+            s.contact, load_f, s.theta * two, s.dtheta * two, s.theta_f, s.dtheta_f,
+            tgt_s, tgt_f, tgt_s, tgt_f, alpha_s, alpha_f,
+        ]).astype(jnp.float32)
+        aff_line, y = dl.delay_step(st.aff, x)
+        g = lambda k: y[sl[k]]
+        select = ss.select_swing_leg(g("sel_tgt_s"), g("sel_tgt_f"), g("sel_alpha_s"), g("sel_alpha_f"))
+        aff = sp.Afferent(
+            lce=g("lce").reshape(2, 11), vce=g("vce").reshape(2, 11), F=g("F").reshape(2, 11),
+            stance=g("stance"), load=g("load"), theta=g("theta"), dtheta=g("dtheta"),
+            theta_f=g("theta_f"), dtheta_f=g("dtheta_f"), alpha_tgt_s=g("alpha_tgt_s"),
+            alpha_tgt_f=g("alpha_tgt_f"), select=select,
+        )
+        spinal, out = sp.spinal_step(ctrl, aff, st.spinal, m4_wiring=cfg.m4_wiring, offset=offset)
+        if body.planar:  # sagittal model: HAB/HAD inactive
+            stim_now = out.stim.at[:, :2].set(0.01)
+        else:
+            stim_now = out.stim
+        eff_line, stim_d = dl.delay_step(st.eff, stim_now.reshape(22))
+        stim_d = stim_d.reshape(2, 11)
+        mstate, mout = mus.step(st.muscle, stim_d, s.phi, s.dphi, dt, cfg.muscle_substeps)
+        tau = mout.torque + soft_limit_torque(s.phi, s.dphi)
+        d = st.data.replace(qfrc_applied=generalized_force(body, tau))
+        d = mjx.step(body.mjx_model, d)
+        mus_sig = jnp.stack([mout.lce_norm, mout.vce_norm, mout.F_norm])
+        power = jnp.sum(self.metabolic(mout, stim_d))
+        power = jnp.where(jnp.isfinite(power), power, 0.0)
+        met = self._metrics(st.metrics, s, power, st.t)
+        # fall and divergence checks on the new state
+        new_ok = (jnp.all(jnp.isfinite(d.qpos)) & jnp.all(jnp.isfinite(d.qvel))
+                  & jnp.all(jnp.isfinite(mstate.lce)) & jnp.all(jnp.isfinite(mstate.A)))
+        upright = (s.trunk_com[2] > cfg.fall_height) & jnp.all(s.landmarks[:, :2, 2] > 0.0)
+        alive_next = st.metrics.alive & new_ok & upright & s.finite
+        met = met.replace(alive=alive_next,
+                          fall_step=jnp.where(st.metrics.alive & ~alive_next, st.t, st.metrics.fall_step))
+        new = RolloutState(data=d, muscle=mstate, mus_sig=mus_sig, spinal=spinal, aff=aff_line, eff=eff_line,
+                           load_f=load_f, t=st.t + 1, metrics=met)
+        # a fallen or diverged world keeps its last good state (never poisons anything)
+        keep_new = alive_next
+        frozen = jax.tree.map(lambda a, b: jnp.where(keep_new, a, b), new, st)
+        frozen = frozen.replace(metrics=jax.tree.map(
+            lambda a, b: jnp.where(st.metrics.alive, a, b), met, st.metrics))
+        rec = (s, mout, out, stim_d)
+        return frozen, rec
+
+    def _metrics(self, m: Metrics, s: Sensors, power: jax.Array, t: jax.Array) -> Metrics:
+        """Energy, distance and touch-down bookkeeping for one step (spec §7.1, §7.2)."""
+        cfg, dt = self.cfg, self.dt
+        time = (t + 1).astype(jnp.float32) * dt
+        energy = m.energy + power * dt
+        rising = (s.contact > 0) & (m.prev_contact <= 0) & (m.air_time >= cfg.min_swing)
+        td = jnp.any(rising)
+        leg = jnp.where(rising[0], 0, 1).astype(jnp.int32)
+        lm = _heading_landmarks(s, leg)
+        dist = jnp.sum(jnp.linalg.norm(lm - m.last_lm, axis=-1))
+        dist = jnp.where(m.n_td > 0, dist, 10.0)
+        steady_step = dist < cfg.steady_tol
+        k = jnp.mod(m.n_td, N_RING)
+        xy = s.body_com[:2]
+
+        def on_td(m: Metrics) -> Metrics:
+            return m.replace(
+                n_td=m.n_td + 1, last_lm=lm,
+                steady_count=jnp.where(steady_step, m.steady_count + 1, 0),
+                dist_ring=jnp.roll(m.dist_ring, 1).at[0].set(jnp.minimum(dist, 100.0)),
+                td_t=m.td_t.at[k].set(time), td_xy=m.td_xy.at[k].set(xy), td_E=m.td_E.at[k].set(energy),
+                td_leg=m.td_leg.at[k].set(leg),
+            )
+
+        m2 = jax.tree.map(lambda a, b: jnp.where(td, a, b), on_td(m), m)
+        air = jnp.where(s.contact > 0, 0.0, m.air_time + dt)
+        return m2.replace(energy=energy, prev_contact=s.contact, air_time=air, xy=xy,
+                          steps=m.steps + 1)
+
+    # -- summaries --------------------------------------------------------------------------------------
+    def summarize(self, m: Metrics, executed: jax.Array | None = None) -> Summary:
+        """Turn accumulators into the quantities of spec §7 (per world)."""
+        cfg, dt = self.cfg, self.dt
+        fell = ~m.alive
+        duration = m.steps.astype(jnp.float32) * dt
+        distance = m.xy[0] - m.xy0[0]
+        last = jnp.mod(m.n_td - 1, N_RING)
+        first = jnp.mod(m.n_td - 1 - cfg.steady_steps, N_RING)
+        dT = m.td_t[last] - m.td_t[first]
+        dxy = m.td_xy[last] - m.td_xy[first]
+        dE = m.td_E[last] - m.td_E[first]
+        recent = (duration - m.td_t[last]) < 1.5
+        steady = (~fell) & (m.steady_count >= cfg.steady_steps) & (m.n_td > cfg.steady_steps) & recent
+        v_avg = jnp.where(steady, dxy / jnp.maximum(dT, 1e-6), jnp.zeros(2))
+        dist6 = jnp.linalg.norm(dxy)
+        cot_steady = dE / (self.mass * jnp.maximum(dist6, 1e-3))
+        cot_total = m.energy / (self.mass * jnp.maximum(jnp.abs(distance), 1e-3))
+        speed = jnp.where(steady, jnp.linalg.norm(v_avg), distance / jnp.maximum(duration, dt))
+        return Summary(
+            fell=fell, fall_time=jnp.where(fell, duration, cfg.duration), duration=duration, distance=distance,
+            steady=steady, steps=m.n_td, v_avg=v_avg, speed=speed,
+            cost_of_transport=jnp.where(steady, cot_steady, cot_total), cot_total=cot_total, energy=m.energy,
+            d_steady=jnp.mean(m.dist_ring),
+            steps_executed=m.steps if executed is None else executed,
+        )
+
+    # -- batched evaluation ---------------------------------------------------------------------------
+    def make_batch_fn(self) -> Callable[[jax.Array], Summary]:
+        """``raw (B, 82|2×82) -> Summary (B,)``: one jitted call for a whole population (or sweep)."""
+        n_chunks = int(math.ceil(self.n_steps / self.chunk_steps))
+        chunk = self.chunk_steps
+        vstep = jax.vmap(lambda s, c: self.step(s, c)[0])
+
+        def run(raw: jax.Array) -> Summary:
+            ctrls = jax.vmap(prm.to_control)(raw)
+            st = jax.vmap(self.init)(raw)
+
+            def body_fn(carry):
+                st, k = carry
+                st = jax.lax.scan(lambda s, _: (vstep(s, ctrls), None), st, None, length=chunk)[0]
+                return st, k + 1
+
+            def cond(carry):
+                st, k = carry
+                return (k < n_chunks) & jnp.any(st.metrics.alive)
+
+            st, _ = jax.lax.while_loop(cond, body_fn, (st, jnp.array(0, jnp.int32)))
+            # steps beyond the duration (last partial chunk) are not counted: clip
+            met = st.metrics.replace(steps=jnp.minimum(st.metrics.steps, self.n_steps))
+            return jax.vmap(self.summarize)(met, st.t)
+
+        return jax.jit(run)
+
+    def make_trace_fn(self, every: int) -> Callable[[jax.Array], tuple[Summary, Trace]]:
+        """``raw (82,) -> (Summary, Trace)`` for one world, recording every ``every`` steps."""
+        n_rec = self.n_steps // every
+
+        def run(raw: jax.Array):
+            ctrl = prm.to_control(raw)
+            st = self.init(raw)
+
+            def inner(s, _):
+                s2, (sens, mout, out, stim_d) = self.step(s, ctrl)
+                return s2, (sens, mout, out, stim_d)
+
+            def outer(s, _):
+                s, recs = jax.lax.scan(inner, s, None, length=every)
+                sens, mout, out, stim_d = jax.tree.map(lambda a: a[-1], recs)
+                row = Trace(
+                    t=s.t.astype(jnp.float32) * self.dt, phi=sens.phi, torque=mout.torque, grf=sens.grf,
+                    contact=sens.contact, A=mout.A, stim=stim_d, contrib=out.contrib, prestim=out.prestim,
+                    trunk=jnp.stack([sens.theta, sens.theta_roll, sens.yaw]), com=sens.body_com,
+                    qpos=s.data.qpos,
+                )
+                return s, row
+
+            st, trace = jax.lax.scan(outer, st, None, length=n_rec)
+            return self.summarize(st.metrics, st.t), trace
+
+        return jax.jit(run)
+
+
+def heading(R: jax.Array) -> jax.Array:
+    """Heading ψ of a trunk rotation matrix (re-exported for reports)."""
+    return heading_axes(R)[2]

@@ -1,0 +1,191 @@
+"""Body (spec §1): mass, joints and their signs, initial pose, contacts, MJX against C MuJoCo."""
+
+from __future__ import annotations
+
+import copy
+import math
+
+import jax
+import jax.numpy as jnp
+import mujoco
+import numpy as np
+import pytest
+from mujoco import mjx
+
+from reflexjax.body import (
+    PHI_STANDING,
+    InitialCondition,
+    generalized_force,
+    initial_qpos_qvel,
+    joint_angles,
+    load_body,
+    soft_limit_torque,
+)
+from reflexjax.sensors import read_sensors
+
+
+def test_mass_and_dofs(body3d):
+    m = body3d.mj_model
+    assert body3d.mass == pytest.approx(80.0, abs=1e-9)
+    names = [m.joint(j).name for j in range(m.njnt)]
+    assert names == ["root", "hip_roll_L", "hip_L", "knee_L", "ankle_L", "hip_roll_R", "hip_R", "knee_R", "ankle_R"]
+    assert m.nv == 14
+    b2 = load_body("2d")
+    assert b2.mass == pytest.approx(80.0)
+    assert b2.mj_model.nv == 9 and (b2.qadr[:, 0] == -1).all()
+
+
+def test_only_foot_spheres_collide(body3d):
+    m = body3d.mj_model
+    colliding = {m.geom(g).name for g in range(m.ngeom) if m.geom_contype[g]}
+    assert colliding == {f"{p}_{s}" for p in ("ball1", "ball2", "heel1", "heel2") for s in "LR"}
+    ground = {m.geom(g).name for g in range(m.ngeom) if m.geom_conaffinity[g]}
+    assert ground == {"floor"}
+
+
+def test_contact_sphere_positions(body3d):
+    m = body3d.mj_model
+    d = mujoco.MjData(m)
+    mujoco.mj_kinematics(m, d)
+    for s in "LR":
+        ankle = d.xpos[m.body(f"foot_{s}").id]
+        rel = {p: d.geom_xpos[m.geom(f"{p}_{s}").id] - ankle for p in ("ball1", "ball2", "heel1", "heel2")}
+        np.testing.assert_allclose(rel["ball1"], [0.16, 0.05, -0.07], atol=1e-9)
+        np.testing.assert_allclose(rel["ball2"], [0.16, -0.05, -0.07], atol=1e-9)
+        np.testing.assert_allclose(rel["heel1"], [-0.04, 0.025, -0.07], atol=1e-9)
+        np.testing.assert_allclose(rel["heel2"], [-0.04, -0.025, -0.07], atol=1e-9)
+        # sphere bottoms on the sole, 8 cm below the ankle, ankle 8 cm above the ground when standing
+        assert ankle[2] == pytest.approx(0.08)
+
+
+def _accel_of_torque(body, leg: int, joint: int) -> np.ndarray:
+    """Joint accelerations (2, 4) after a +10 N m generalised force on one hinge, no gravity."""
+    m2 = copy.deepcopy(body.mj_model)
+    m2.opt.gravity[:] = 0
+    d = mujoco.MjData(m2)
+    tau = np.zeros((2, 4))
+    tau[leg, joint] = 10.0
+    d.qfrc_applied[:] = np.asarray(generalized_force(body, jnp.asarray(tau)))
+    mujoco.mj_forward(m2, d)
+    acc = np.zeros((2, 4))
+    for i in range(2):
+        for j in range(4):
+            if body.dadr[i, j] >= 0:
+                acc[i, j] = d.qacc[body.dadr[i, j]]
+    return acc, d
+
+
+@pytest.mark.parametrize("leg", [0, 1])
+def test_generalised_force_is_paper_torque(body3d, leg):
+    """+τ extends hip/knee, plantarflexes the ankle and abducts the hip (spec §1.2)."""
+    m = body3d.mj_model
+    for joint in range(4):
+        acc, _ = _accel_of_torque(body3d, leg, joint)
+        assert acc[leg, joint] > 0
+    # geometry of those motions: small positive rotation of each hinge
+    s = "LR"[leg]
+    d = mujoco.MjData(m)
+    mujoco.mj_kinematics(m, d)
+    knee0 = d.xpos[m.body(f"shank_{s}").id].copy()
+    ankle0 = d.xpos[m.body(f"foot_{s}").id].copy()
+    toe0 = d.site_xpos[m.site(f"toe_{s}").id].copy()
+    for joint, check in [
+        (1, lambda d: d.xpos[m.body(f"shank_{s}").id][0] < knee0[0]),  # hip extension: knee moves back
+        (2, lambda d: d.xpos[m.body(f"foot_{s}").id][0] > ankle0[0]),  # knee extension (+q): ankle forward
+        (3, lambda d: d.site_xpos[m.site(f"toe_{s}").id][2] < toe0[2]),  # plantarflexion: toe goes down
+        (0, lambda d: (d.xpos[m.body(f"foot_{s}").id][1] - ankle0[1]) * (1 if leg == 0 else -1) > 0),  # abduction
+    ]:
+        d.qpos[:] = m.qpos0
+        d.qpos[body3d.qadr[leg, joint]] = 0.05
+        mujoco.mj_kinematics(m, d)
+        assert check(d), (leg, joint)
+
+
+def test_joint_angles_standing(body3d):
+    d = mujoco.MjData(body3d.mj_model)
+    phi, _ = joint_angles(body3d, jnp.asarray(d.qpos), jnp.asarray(d.qvel))
+    np.testing.assert_allclose(np.asarray(phi), np.broadcast_to(PHI_STANDING, (2, 4)), atol=1e-6)
+
+
+def test_soft_limits():
+    deg = math.pi / 180
+    phi = jnp.asarray([[0.0, math.pi, 180 * deg, 140 * deg], [-20 * deg, 235 * deg, 170 * deg, 60 * deg]])
+    tau = np.asarray(soft_limit_torque(phi, jnp.zeros((2, 4))))
+    k = 0.3 / deg
+    assert tau[0, 2] == pytest.approx(-k * 5 * deg, rel=1e-5)  # knee 5° past 175°
+    assert tau[0, 3] == pytest.approx(-k * 10 * deg, rel=1e-5)  # ankle 10° past 130°
+    assert tau[1, 0] == pytest.approx(k * 5 * deg, rel=1e-5)  # roll 5° below −15°
+    assert tau[1, 1] == pytest.approx(-k * 5 * deg, rel=1e-5)  # hip 5° past 230°
+    assert tau[1, 3] == pytest.approx(k * 10 * deg, rel=1e-5)  # ankle 10° below 70°
+    assert tau[0, 0] == 0 and tau[0, 1] == 0 and tau[1, 2] == 0
+    # moving back into the range faster than 1°/s switches the stop off
+    tau2 = np.asarray(soft_limit_torque(phi, jnp.full((2, 4), -2 * deg)))
+    assert tau2[0, 2] == 0.0
+
+
+def test_initial_condition_matches_spec(body3d):
+    """Spec §6.2: trunk pitch ≈ 9.7°, hip ≈ 0.98 m, trunk CoM 0.129 m behind, 0.084 m right of the left ankle."""
+    q, v = initial_qpos_qvel(body3d, InitialCondition())
+    m = body3d.mj_model
+    d = mujoco.MjData(m)
+    d.qpos[:] = q
+    mujoco.mj_kinematics(m, d)
+    R = d.xmat[body3d.trunk_id].reshape(3, 3)
+    assert math.degrees(math.atan2(R[0, 2], R[2, 2])) == pytest.approx(9.7, abs=0.1)
+    assert d.xpos[body3d.trunk_id][2] == pytest.approx(0.98, abs=0.005)
+    rel = d.xipos[body3d.trunk_id] - d.xpos[body3d.foot_ids[0]]
+    assert rel[0] == pytest.approx(-0.129, abs=0.002) and rel[1] == pytest.approx(-0.084, abs=0.002)
+    assert d.site_xpos[m.site("toe_R").id][2] == pytest.approx(0.011, abs=0.002)
+    assert d.site_xpos[m.site("heel_R").id][2] == pytest.approx(0.080, abs=0.002)
+    np.testing.assert_allclose(v[:3], [1.3, 0.2, 0.0])
+
+
+@pytest.fixture(scope="module")
+def drop_traces(body3d):
+    """A passive 2 cm drop of the standing body for 0.12 s in MJX and in C MuJoCo."""
+    m = body3d.mj_model
+    n = 240
+    q0 = m.qpos0.copy()
+    q0[2] += 0.02
+    d = mujoco.MjData(m)
+    d.qpos[:] = q0
+    fz_c = []
+    for _ in range(n):
+        mujoco.mj_step(m, d)
+        f = np.zeros(6)
+        tot = 0.0
+        for i in range(d.ncon):
+            mujoco.mj_contactForce(m, d, i, f)
+            tot += f[0]
+        fz_c.append(tot)
+    mx = body3d.mjx_model
+    dx = mjx.make_data(mx).replace(qpos=jnp.asarray(q0, jnp.float32))
+
+    def step(dx, _):
+        dx = mjx.step(mx, dx)
+        return dx, read_sensors(body3d, dx).grf[:, 2].sum()
+
+    _, fz_x = jax.jit(lambda dx: jax.lax.scan(step, dx, None, length=n))(dx)
+    return np.asarray(fz_c), np.asarray(fz_x)
+
+
+def test_drop_contact_forces_match_c_mujoco(drop_traces):
+    fz_c, fz_x = drop_traces
+    dt = 0.0005
+    assert fz_c.max() > 784.8  # the impact exceeds body weight
+    assert fz_x.max() == pytest.approx(fz_c.max(), rel=0.05)
+    assert (fz_x.sum() * dt) == pytest.approx(fz_c.sum() * dt, rel=0.03)  # impulse
+    assert np.argmax(fz_x) == pytest.approx(np.argmax(fz_c), abs=4)
+
+
+def test_standing_sensors(body3d):
+    """Quiet standing: GRF ≈ half the body weight per leg and leg load F̂ ≈ 0.5 (spec §1.4 sign check)."""
+    mx = body3d.mjx_model
+    dx = mjx.make_data(mx)
+    f = jax.jit(lambda dx: read_sensors(body3d, jax.lax.scan(lambda d, _: (mjx.step(mx, d), None), dx, None,
+                                                                length=400)[0]))
+    s = f(dx)
+    np.testing.assert_allclose(np.asarray(s.grf[:, 2]), 80 * 9.81 / 2, rtol=0.02)
+    np.testing.assert_allclose(np.asarray(s.load), 0.5, atol=0.02)
+    np.testing.assert_array_equal(np.asarray(s.contact), [1.0, 1.0])
+    assert abs(float(s.theta)) < 0.01 and abs(float(s.theta_roll)) < 0.01

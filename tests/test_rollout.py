@@ -1,0 +1,76 @@
+"""Rollout (spec §4.8, §7): finite short rollouts, fall masking, NaN isolation, cost ordering."""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from reflexjax import params as prm
+from reflexjax.cost import C0, D_MAX, X_MAX, branch, cost_eqn1
+from reflexjax.rollout import Summary
+
+
+@pytest.fixture(scope="module")
+def batch_result(smoke_rollout):
+    """Four worlds in one call: the public vector, two perturbations and one NaN-poisoned set."""
+    ro, fn = smoke_rollout
+    raw0 = prm.default_raw().astype(np.float32)
+    rng = np.random.default_rng(0)
+    pop = np.stack([raw0, raw0 + 0.05 * rng.standard_normal(82), raw0 + 0.05 * rng.standard_normal(82), raw0])
+    pop = pop.astype(np.float32)
+    pop[3, 15] = np.nan  # G_VAS1 = NaN: this world must fall at once and poison nothing
+    s = jax.tree.map(np.asarray, fn(jnp.asarray(pop)))
+    s_clean = jax.tree.map(np.asarray, fn(jnp.asarray(pop[[0, 1, 2, 0]])))
+    return ro, pop, s, s_clean
+
+
+def test_short_rollout_finite(batch_result):
+    ro, pop, s, _ = batch_result
+    for name, v in s.__dict__.items():
+        assert np.all(np.isfinite(v[:3])), name
+    assert s.duration[0] == pytest.approx(1.0)
+    assert s.steps_executed[0] == ro.n_steps
+    assert not s.fell[0]  # the public vector survives its first second
+    assert s.distance[0] > 0.5  # it starts at 1.3 m/s and moves forward
+    assert s.energy[0] > 0
+
+
+def test_nan_world_falls_and_poisons_nothing(batch_result):
+    ro, pop, s, s_clean = batch_result
+    assert s.fell[3] and s.duration[3] < 0.01
+    for name in ("distance", "energy", "speed", "cost_of_transport", "fell", "steps"):
+        np.testing.assert_array_equal(getattr(s, name)[:3], getattr(s_clean, name)[:3], err_msg=name)
+    cost = np.asarray(cost_eqn1(jax.tree.map(jnp.asarray, s), 1.2))
+    assert np.all(np.isfinite(cost))
+    assert branch(cost[3]) == 2
+
+
+def _summary(**kw) -> Summary:
+    base = dict(fell=False, fall_time=20.0, duration=20.0, distance=24.0, steady=True, steps=30,
+                v_avg=np.array([1.2, 0.0]), speed=1.2, cost_of_transport=5.0, cot_total=5.0, energy=1.0,
+                d_steady=0.05, steps_executed=1)
+    base.update(kw)
+    return Summary(**{k: jnp.asarray(v) for k, v in base.items()})
+
+
+def test_cost_eqn1_ordering_and_values():
+    steady = _summary()
+    assert float(cost_eqn1(steady, 1.2)) == pytest.approx(5.0, rel=1e-6)
+    slow = _summary(v_avg=np.array([1.0, 0.1]))
+    assert float(cost_eqn1(slow, 1.2)) == pytest.approx(100 * np.hypot(0.2, 0.1) + 5.0, rel=1e-5)
+    unsteady = _summary(steady=False, d_steady=0.7)
+    assert float(cost_eqn1(unsteady, 1.2)) == pytest.approx(C0 + 0.7)
+    fell = _summary(fell=True, steady=False, distance=3.0)
+    assert float(cost_eqn1(fell, 1.2)) == pytest.approx(2 * C0 - 3.0)
+    # worst cases of each branch keep the order (a) > (b) > (c)
+    worst_c = _summary(v_avg=np.array([1e6, 0.0]), cost_of_transport=1e9)
+    best_b = _summary(steady=False, d_steady=0.0)
+    worst_b = _summary(steady=False, d_steady=1e12)
+    best_a = _summary(fell=True, distance=1e12)
+    assert float(cost_eqn1(worst_c, 1.2)) < float(cost_eqn1(best_b, 1.2))
+    assert float(cost_eqn1(worst_b, 1.2)) < float(cost_eqn1(best_a, 1.2))
+    assert float(cost_eqn1(best_a, 1.2)) >= 2 * C0 - X_MAX > C0 + D_MAX
+    nan = _summary(fell=True, distance=np.nan)
+    assert np.isfinite(float(cost_eqn1(nan, 1.2)))
