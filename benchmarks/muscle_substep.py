@@ -1,28 +1,31 @@
 """Sub-step study for the explicit MTU integrator of ``reflexjax.muscle`` (results: docs/muscle.md).
 
 For each control step dt ∈ {0.5, 1, 1.25, 2.5} ms and each number of sub-steps n_sub, the 22 MTUs are
-driven through three scenario families and compared with a float64 reference run with the same dt and
+driven through four scenarios and compared with a float64 reference run with the same dt and
 the same joint-angle path (φ_k + φ̇_k t inside each control step, as in the rollout) but a sub-step of
-0.05 ms:
+0.05 ms (``--ref``):
 
 * ``static``: a 4×4×4×4 grid of joint angles spanning the soft limits (roll −15…50°, hip 90…230°,
   knee 30…175°, ankle 70…130°; the right leg walks the grid in reverse order), constant stimulation
   0.01 / 0.05 / 0.3 / 1, starting from :func:`reflexjax.muscle.init_state` (tendon at slack);
 * ``random``: the same angle grid ×4, stimulation piecewise constant over 10 ms blocks, half of the
   worlds uniform in [0.01, 1], half bang-bang {0.01, 1};
-* ``fast``: every joint follows φ(t) = c + a sin(ωt + ψ) over 90 % of its soft-limit range with peak
-  speed a·ω = 20 rad/s and random phases; random stimulation as above.
+* ``brisk`` / ``fast``: every joint follows φ(t) = c + a sin(ωt + ψ) over 90 % of its soft-limit range
+  with peak speed a·ω = 8 rad/s (about the fastest joint of normal walking) / 20 rad/s, random phases,
+  random stimulation as above.
 
 Tested runs are float32 (the GPU precision) and are advanced sub-step by sub-step with
 ``step(..., dt_sub, n_sub=1)`` (the same arithmetic as one ``step(..., dt, n_sub)``) so that the force
 is seen at every sub-step. Reported per (dt, n_sub): max |F − F_ref|/F_max over all worlds, muscles and
 control steps (%) per scenario, the max error of the step-mean joint torque (N m), the worst extra total
 variation of F̃ over a run (Σ|ΔF̃| over all sub-steps minus the reference's: the signature of sub-step
-oscillation, which sampling at the control steps alone would alias away), and
-stable = all finite, extra variation ≤ 0.05 F_max and max force error ≤ 5 %.
+oscillation, which sampling at the control steps alone would alias away), the share of muscle-runs
+that oscillate (extra variation > 0.01 + 5 % of the reference's), and
+stable = all finite, no muscle-run oscillating and max force error ≤ 5 %.
 
-Run: ``python benchmarks/muscle_substep.py`` (≈ 10 min on 2 CPU cores; ``--quick`` for a smaller grid,
-``--dt 2.5`` for one control step, ``--ref 0.01`` for a finer reference).
+Run: ``python benchmarks/muscle_substep.py`` (CPU: ≈ 5 min per control step with the default 0.05 ms
+reference; ``--quick`` for a smaller grid, ``--dt 2.5`` for one control step, ``--ref 0.01`` for the
+finer reference used in docs/muscle.md, ``--timing 4096`` to time one step of 4096 worlds instead).
 """
 
 from __future__ import annotations
@@ -48,12 +51,12 @@ from reflexjax import muscle as M  # noqa: E402
 DEG = math.pi / 180.0
 LIMITS = np.array([[-15.0, 50.0], [90.0, 230.0], [30.0, 175.0], [70.0, 130.0]]) * DEG  # (4, 2)
 CONTROL_DT_MS = (0.5, 1.0, 1.25, 2.5)
-N_SUB = (1, 2, 4, 5, 8, 10, 20, 25)
+N_SUB = (1, 2, 4, 5, 8, 10, 20, 25, 40, 50, 100)
 REF_DT_SUB_MS = 0.05
 BLOCK_S = 0.01  # stimulation block length of the random scenarios
-STABLE_TV = 0.05  # allowed extra total variation (F_max) per muscle-run
+TV_ABS, TV_REL = 0.01, 0.05  # a muscle-run oscillates if TV − TV_ref > TV_ABS + TV_REL·TV_ref (F_max)
 STABLE_ERR = 5.0  # allowed max force error (% F_max)
-SCENARIOS = ("static", "random", "fast")
+SCENARIOS = ("static", "random", "brisk", "fast")
 
 
 def _pose_grid(n: int) -> np.ndarray:
@@ -86,17 +89,26 @@ def scenarios(n_grid: int, n_fast: int, seed: int = 0) -> dict[str, dict[str, np
     z = np.zeros_like(c)
     out["random"] = {"c": c, "a": z, "w": z, "psi": z, "blocks": _random_blocks(rng, 30, len(c)), "T": 0.3}
     amp = 0.45 * (LIMITS[:, 1] - LIMITS[:, 0])
-    c = np.broadcast_to(LIMITS.mean(axis=1), (n_fast, 2, 4)).copy()
-    a = np.broadcast_to(amp, (n_fast, 2, 4)).copy()
-    psi = rng.uniform(0.0, 2.0 * math.pi, size=(n_fast, 2, 4))
-    out["fast"] = {"c": c, "a": a, "w": 20.0 / a, "psi": psi, "blocks": _random_blocks(rng, 30, n_fast), "T": 0.3}
+    for name, speed in (("brisk", 8.0), ("fast", 20.0)):
+        c = np.broadcast_to(LIMITS.mean(axis=1), (n_fast, 2, 4)).copy()
+        a = np.broadcast_to(amp, (n_fast, 2, 4)).copy()
+        psi = rng.uniform(0.0, 2.0 * math.pi, size=(n_fast, 2, 4))
+        blocks = _random_blocks(rng, 30, n_fast)
+        out[name] = {"c": c, "a": a, "w": speed / a, "psi": psi, "blocks": blocks, "T": 0.3}
     return out
 
 
 @partial(jax.jit, static_argnames=("dt", "n_sub", "n_steps", "dtype"))
 def simulate(
-    c: jax.Array, a: jax.Array, w: jax.Array, psi: jax.Array, blocks: jax.Array,
-    dt: float, n_sub: int, n_steps: int, dtype: str,
+    c: jax.Array,
+    a: jax.Array,
+    w: jax.Array,
+    psi: jax.Array,
+    blocks: jax.Array,
+    dt: float,
+    n_sub: int,
+    n_steps: int,
+    dtype: str,
 ) -> tuple[jax.Array, jax.Array, jax.Array]:
     """F̃ at the end of every control step (n_steps, B, 2, 11), step-mean torque (n_steps, B, 2, 4),
     and the total variation Σ|ΔF̃| over all sub-steps (B, 2, 11)."""
@@ -143,16 +155,44 @@ def _metrics(run: tuple[np.ndarray, ...], ref: tuple[np.ndarray, ...]) -> dict[s
         "max": float(err.max()),
         "tau": float(np.abs(_clean(tau) - taur).max()),
         "extra_tv": float((_clean(tv) - tvr).max()),
+        "osc": float(np.mean(_clean(tv) - tvr > TV_ABS + TV_REL * tvr) * 100.0),
         "worst": M.NAMES[worst[-1]],
     }
 
 
+def timing(batch: int, dt_ms: float, reps: int = 200) -> None:
+    """Wall time of one float32 ``step`` for ``batch`` worlds, per n_sub, scan rolled vs. fully unrolled."""
+    rng = np.random.default_rng(1)
+    phi = jnp.asarray(np.broadcast_to(M.PHI_STANDING, (batch, 2, 4)), jnp.float32)
+    stim = jnp.asarray(rng.uniform(0.01, 1.0, size=(batch, 2, 11)), jnp.float32)
+    dphi = jnp.zeros_like(phi)
+    print(f"\n{jax.devices()[0].device_kind}: one step of {batch} worlds, dt = {dt_ms} ms\n")
+    print("| n_sub | dt_sub (ms) | µs/step (scan) | µs/step (unrolled) |")
+    print("|---|---|---|---|")
+    for n_sub in (1, 5, 10, 20, 25, 50):
+        row = []
+        for unroll in (1, True):
+            f = jax.jit(lambda s, n=n_sub, u=unroll: M.step(s, stim, phi, dphi, dt_ms * 1e-3, n, unroll=u)[0])
+            s0 = M.init_state(phi)
+            s1 = jax.block_until_ready(f(s0))
+            t = time.perf_counter()
+            for _ in range(reps):
+                s1 = f(s1)
+            jax.block_until_ready(s1)
+            row.append((time.perf_counter() - t) / reps * 1e6)
+        print(f"| {n_sub} | {dt_ms / n_sub:.4g} | {row[0]:.1f} | {row[1]:.1f} |")
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--quick", action="store_true", help="3-point angle grid and 128 fast-motion worlds")
+    ap.add_argument("--quick", action="store_true", help="3-point angle grid, 128 worlds per moving scenario")
     ap.add_argument("--dt", type=float, nargs="*", default=list(CONTROL_DT_MS), help="control steps (ms)")
     ap.add_argument("--ref", type=float, default=REF_DT_SUB_MS, help="reference sub-step (ms)")
+    ap.add_argument("--timing", type=int, default=0, metavar="B", help="only time one step of B worlds")
     args = ap.parse_args()
+    if args.timing:
+        timing(args.timing, max(args.dt))
+        return
     sc = scenarios(3 if args.quick else 4, 128 if args.quick else 512)
     results: dict[tuple[float, int], dict[str, dict]] = {}
     t0 = time.time()
@@ -163,27 +203,35 @@ def main() -> None:
             s = sc[name]
             arrays = [jnp.asarray(s[k]) for k in ("c", "a", "w", "psi", "blocks")]
             n_steps = round(s["T"] / dt)
-            ref = tuple(np.asarray(x) for x in simulate(*arrays, dt=dt, n_sub=n_ref, n_steps=n_steps,
-                                                        dtype="float64"))
+            ref = simulate(*arrays, dt=dt, n_sub=n_ref, n_steps=n_steps, dtype="float64")
+            ref = tuple(np.asarray(x) for x in ref)
             for n_sub in [n for n in N_SUB if n < n_ref] + [n_ref]:  # n_ref in float32: round-off floor
-                run = tuple(np.asarray(x) for x in simulate(*arrays, dt=dt, n_sub=n_sub, n_steps=n_steps,
-                                                            dtype="float32"))
-                results.setdefault((dt_ms, n_sub), {})[name] = _metrics(run, ref)
+                run = simulate(*arrays, dt=dt, n_sub=n_sub, n_steps=n_steps, dtype="float32")
+                results.setdefault((dt_ms, n_sub), {})[name] = _metrics(
+                    tuple(np.asarray(x) for x in run), ref
+                )
         print(f"# dt = {dt_ms} ms done after {time.time() - t0:.0f} s", flush=True)
 
-    print(f"\nreference: float64, dt_sub = {args.ref} ms; tested: float32\n")
-    print("| dt (ms) | n_sub | dt_sub (ms) | max force error static / random / fast (% F_max) | "
-          "max torque error (N m) | extra TV (F_max) | worst muscle | stable |")
-    print("|---|---|---|---|---|---|---|---|")
-    for (dt_ms, n_sub), ms in sorted(results.items(), key=lambda kv: (kv[0][0], kv[0][1])):
+    print(
+        f"\nreference: float64, dt_sub = {args.ref} ms; tested: float32; columns per scenario are "
+        f"{' / '.join(SCENARIOS)}\n"
+    )
+    print(
+        "| dt (ms) | n_sub | dt_sub (ms) | max force error (% F_max) | max torque error (N m) | "
+        "max extra TV (F_max) | oscillating muscle-runs (%) | worst muscle | stable |"
+    )
+    print("|---|---|---|---|---|---|---|---|---|")
+    for (dt_ms, n_sub), ms in sorted(results.items()):
         errs = " / ".join(f"{ms[n]['max']:.3g}" for n in SCENARIOS)
+        osc = " / ".join(f"{ms[n]['osc']:.2g}" for n in SCENARIOS)
         tau = max(m["tau"] for m in ms.values())
         extra = max(m["extra_tv"] for m in ms.values())
         worst = max(ms.values(), key=lambda m: m["max"])["worst"]
-        stable = all(m["finite"] for m in ms.values()) and extra <= STABLE_TV
-        stable = stable and max(m["max"] for m in ms.values()) <= STABLE_ERR
-        print(f"| {dt_ms:g} | {n_sub} | {dt_ms / n_sub:.4g} | {errs} | {tau:.3g} | {extra:.3g} | {worst} | "
-              f"{'yes' if stable else 'no'} |")
+        stable = all(m["finite"] and m["osc"] == 0.0 and m["max"] <= STABLE_ERR for m in ms.values())
+        print(
+            f"| {dt_ms:g} | {n_sub} | {dt_ms / n_sub:.4g} | {errs} | {tau:.3g} | {extra:.3g} | {osc} | "
+            f"{worst} | {'yes' if stable else 'no'} |"
+        )
 
 
 if __name__ == "__main__":

@@ -66,6 +66,15 @@ def _load_cfg(path: str | None):
     return Config() if path is None else load_config(path)
 
 
+def _cfg_for_params(config: str | None, params: str):
+    """``--config`` if given, else the config recorded in the parameter file, else the default."""
+    from reflexjax.config import Config, config_from_params_meta
+
+    if config is not None:
+        return _load_cfg(config)
+    return config_from_params_meta(params) or Config()
+
+
 def _cmd_optimize(a: argparse.Namespace) -> int:
     from reflexjax.config import override
     from reflexjax.optimize import Optimizer
@@ -84,8 +93,8 @@ def _cmd_evaluate(a: argparse.Namespace) -> int:
     from reflexjax import params as prm
     from reflexjax.optimize import build_rollout, evaluate_raw, summary_dict
 
-    cfg = _load_cfg(a.config)
     raw = prm.load_json(a.params)
+    cfg = _cfg_for_params(a.config, a.params)
     if a.duration is not None and not a.duration > 0:
         from reflexjax.errors import UserError
 

@@ -142,6 +142,20 @@ def from_dict(data: dict[str, Any], source: str = "<dict>", base_dir: Path | Non
     return cfg
 
 
+def config_from_params_meta(path: str | Path) -> Config | None:
+    """The config a parameter file was optimised with (``meta.config`` written by ``optimize``), if any."""
+    import json
+
+    try:
+        meta = json.loads(Path(path).read_text()).get("meta", {})
+    except (OSError, ValueError, AttributeError):
+        return None
+    data = meta.get("config") if isinstance(meta, dict) else None
+    if not isinstance(data, dict):
+        return None
+    return from_dict(data, source=f"{path} (meta.config)")
+
+
 def validate(cfg: Config, base_dir: Path | None = None) -> None:
     """Check values that types alone cannot (raises :class:`UserError`, one line)."""
     src = cfg.source

@@ -173,7 +173,9 @@ def _const(m: int, j: int, r0: float, phi0: float, rho: float, sigma: int) -> At
 def _cos(
     m: int, j: int, rmax: float, rmin: float, pmax: float, pmin: float, phi0: float, rho: float, sigma: int
 ) -> Attachment:
-    return Attachment(m, j, phi0, rho, sigma, r_max_cm=rmax, r_min_cm=rmin, phi_max_deg=pmax, phi_min_deg=pmin)
+    return Attachment(
+        m, j, phi0, rho, sigma, r_max_cm=rmax, r_min_cm=rmin, phi_max_deg=pmax, phi_min_deg=pmin
+    )
 
 
 #: The 14 columns of spec Table 4, in the printed order.
@@ -195,24 +197,45 @@ ATTACHMENTS: tuple[Attachment, ...] = (
 )
 
 
-def _grid(field: Callable[[Attachment], float], fill: float) -> np.ndarray:
-    out = np.full((11, 4), fill, dtype=np.float64)
-    for a in ATTACHMENTS:
-        out[a.muscle, a.joint] = field(a)
-    return out
-
-
 #: (11, 4) mask: muscle m spans joint j.
-SPANS: np.ndarray = _grid(lambda a: 1.0, 0.0).astype(bool)
-_VARIABLE = _grid(lambda a: float(a.variable), 0.0).astype(bool)
-_SIGMA = _grid(lambda a: float(a.sigma), 0.0)
-_RHO = _grid(lambda a: a.rho, 0.0)
-_PHI0 = _grid(lambda a: math.radians(a.phi0_deg), 0.0)
-_R0 = _grid(lambda a: 0.0 if a.variable else a.r0_cm / 100.0, 0.0)
-_RMAX = _grid(lambda a: a.r_max_cm / 100.0 if a.variable else 0.0, 0.0)
-_K = _grid(lambda a: a.k, 1.0)
-_PHIMAX = _grid(lambda a: math.radians(a.phi_max_deg) if a.variable else 0.0, 0.0)
-_SIN0 = np.where(_VARIABLE, np.sin(_K * (_PHI0 - _PHIMAX)), 0.0)
+SPANS: np.ndarray = np.zeros((11, 4), dtype=bool)
+for _a in ATTACHMENTS:
+    SPANS[_a.muscle, _a.joint] = True
+
+
+def _slot_tables(slot: int) -> dict[str, np.ndarray]:
+    """(11,) tables of each muscle's first (slot 0) or second (slot 1, biarticulars) attachment.
+
+    Every muscle spans one or two joints, so two slots evaluate Table 4 with 2×11 trig calls per leg
+    instead of one per (muscle, joint) pair; absent slots have ``has`` = False and neutral values.
+    """
+    rows = [[a for a in ATTACHMENTS if a.muscle == m] for m in range(11)]
+    t = {
+        k: np.zeros(11)
+        for k in ("coef_var", "coef_const", "phi0", "rmax", "r0", "k", "phimax", "sin0", "sigma")
+    }
+    t["joint"] = np.zeros(11, dtype=np.int32)
+    t["has"] = np.zeros(11, dtype=bool)
+    t["var"] = np.zeros(11, dtype=bool)
+    t["k"][:] = 1.0
+    for m, att in enumerate(rows):
+        if len(att) <= slot:
+            continue
+        a = att[slot]
+        t["has"][m], t["joint"][m], t["var"][m], t["sigma"][m] = True, a.joint, a.variable, a.sigma
+        t["phi0"][m] = math.radians(a.phi0_deg)
+        if a.variable:
+            t["rmax"][m], t["k"][m], t["phimax"][m] = a.r_max_cm / 100.0, a.k, math.radians(a.phi_max_deg)
+            t["coef_var"][m] = a.sigma * a.rho * t["rmax"][m] / a.k
+            t["sin0"][m] = math.sin(a.k * (t["phi0"][m] - t["phimax"][m]))
+        else:
+            t["r0"][m] = a.r0_cm / 100.0
+            t["coef_const"][m] = a.sigma * a.rho * t["r0"][m]
+    t["onehot"] = (np.arange(4)[None, :] == t["joint"][:, None]) & t["has"][:, None]  # (11, 4)
+    return t
+
+
+_SLOTS = (_slot_tables(0), _slot_tables(1))
 
 # --- states and outputs ------------------------------------------------------------------------------
 
@@ -326,21 +349,25 @@ def _c(table: np.ndarray, like: Array) -> Array:
 
 def _geometry(phi: ArrayLike) -> tuple[Array, Array]:
     """MTU lengths (..., 2, 11) and signed moment arms σ r (..., 2, 11, 4) from φ (..., 2, 4)."""
-    p = _float(phi)[..., None, :]  # (..., 2, 1, 4) against the (11, 4) tables
-    arg = _c(_K, p) * (p - _c(_PHIMAX, p))
-    dl_var = _c(_SIGMA * _RHO * _RMAX / _K, p) * (jnp.sin(arg) - _c(_SIN0, p))
-    dl_const = _c(_SIGMA * _RHO * _R0, p) * (p - _c(_PHI0, p))
-    dl = jnp.where(SPANS, jnp.where(_VARIABLE, dl_var, dl_const), 0.0)
-    lmtu = _c(L_OPT + L_SLACK, p[..., 0]) + jnp.sum(dl, axis=-1)
-    r = jnp.where(_VARIABLE, _c(_RMAX, p) * jnp.cos(arg), _c(_R0, p))
-    arms = jnp.where(SPANS, _c(_SIGMA, p) * r, 0.0)
+    phi = _float(phi)
+    lmtu = _c(L_OPT + L_SLACK, phi[..., :1])
+    arms = jnp.zeros(phi.shape[:-1] + (11, 4), phi.dtype)
+    for t in _SLOTS:
+        p = phi[..., t["joint"]]  # (..., 2, 11): the angle of this slot's joint for every muscle
+        arg = _c(t["k"], p) * (p - _c(t["phimax"], p))
+        dl_var = _c(t["coef_var"], p) * (jnp.sin(arg) - _c(t["sin0"], p))
+        dl_const = _c(t["coef_const"], p) * (p - _c(t["phi0"], p))
+        lmtu = lmtu + jnp.where(t["has"], jnp.where(t["var"], dl_var, dl_const), 0.0)
+        r = jnp.where(t["var"], _c(t["rmax"], p) * jnp.cos(arg), _c(t["r0"], p))
+        arms = arms + (_c(t["sigma"], p) * r)[..., None] * _c(t["onehot"], p)
     return lmtu, arms
 
 
 def mtu_length(phi: ArrayLike) -> Array:
     """MTU lengths l_mtu = l_opt + l_slack + Σ_j Δl_j (m), (..., 2, 4) → (..., 2, 11) (spec §2.3).
 
-    Constant arm: Δl = σ ρ r_0 (φ − φ_0); cosine arm: Δl = σ (ρ r_max/k)[sin(k(φ − φ_max)) − sin(k(φ_0 − φ_max))].
+    Constant arm: Δl = σ ρ r_0 (φ − φ_0); cosine arm:
+    Δl = σ (ρ r_max/k)[sin(k(φ − φ_max)) − sin(k(φ_0 − φ_max))], which vanishes at φ_0.
     """
     return _geometry(phi)[0]
 
@@ -393,7 +420,7 @@ def _evaluate(A: Array, lce: Array, lmtu: Array) -> _Eval:
 
 
 def init_state(phi: ArrayLike, activation: float = A0) -> MuscleState:
-    """Initial state at joint angles φ (..., 2, 4): A = 0.01, l_ce = l_mtu(φ) − l_slack [GH] (spec §2.1 item 8).
+    """Initial state at joint angles φ (..., 2, 4): A = 0.01, l_ce = l_mtu(φ) − l_slack (spec §2.1 item 8).
 
     l_ce is clipped to [1 − w, 3]·l_opt: in extreme poses where l_mtu − l_slack < (1 − w) l_opt the tendon
     then starts slack with the buffer elasticity unloaded (instead of a deeply compressed BE, which at

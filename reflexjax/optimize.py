@@ -271,8 +271,8 @@ class Optimizer:
     def finish(self, host: dict[str, Any]) -> dict[str, Any]:
         best = np.asarray(host["best_params"], np.float32)
         s = evaluate_raw(self.rollout, best)
-        meta = {"source": "reflexjax optimize", "config": self.cfg.source, "generations": host["generation"],
-                "cost": host["best_cost"]}
+        meta = {"source": "reflexjax optimize", "config_file": self.cfg.source, "generations": host["generation"],
+                "cost": host["best_cost"], "config": self.cfg.to_dict()}
         prm.save_json(self.out / "best_params.json", best, meta=meta)
         summary = {
             **summary_dict(s, self.v_tgt),

@@ -1,0 +1,770 @@
+"""Gait-cycle report (spec §8, the paper's Figs 4–5) and the ``reflexjax demo`` main job.
+
+One traced rollout (``Rollout.make_trace_fn``, one row per ~5 ms) is cut into gait cycles at the heel
+strikes of one leg (left by default), every signal is resampled onto 0–100 % of the cycle (101 points)
+and averaged over the complete cycles after the start-up transient (first 2 s). The report writes
+``kinematics.png``, ``torques.png``, ``grf.png``, ``activations.png``, ``summary.md`` and ``cycle.csv``.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import dataclasses
+import functools
+import json
+import math
+import sys
+import time
+from collections.abc import Callable, Iterator, Mapping, Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from reflexjax.errors import UserError
+
+SAMPLE_DT = 0.005  # s between trace rows (rounded to whole control steps)
+N_POINTS = 101  # 0, 1, …, 100 % of the cycle
+PCT = np.linspace(0.0, 100.0, N_POINTS)
+T_FROM = 2.0  # s of start-up transient left out of the averages
+MIN_SWING = 0.1  # s airborne before a new contact counts as a heel strike (as the rollout's metrics)
+MUSCLES = ("HAB", "HAD", "HFL", "GLU", "HAM", "RF", "VAS", "BFSH", "GAS", "SOL", "TA")
+LEG_NAMES = ("left", "right")
+
+# --- human reference curves ---------------------------------------------------------------------------------
+# Approximate normal-gait values of the normative curves published by D. A. Winter (The Biomechanics and
+# Motor Control of Human Gait, 2nd ed., 1991; Biomechanics and Motor Control of Human Movement), natural
+# cadence, at 0, 10, …, 100 % of the cycle from heel strike. They are rounded readings of the well-known
+# textbook shapes (about ±3 deg, ±0.1 N m/kg, ±0.05 body weights), entered by hand, not the published
+# tables: use them for shape comparison (Pearson R), not for quantitative validation.
+# Signs follow this report: flexion / dorsiflexion positive for angles; extensor / plantarflexor moments
+# positive (the model's torque convention); fore-aft GRF positive forward (propulsive), vertical upward.
+REF_PCT = np.arange(0.0, 101.0, 10.0)
+REF_SOURCE = "approximate normal-gait values after Winter (1991), natural cadence"
+WINTER_REF: dict[str, np.ndarray] = {
+    "hip_flexion_deg": np.array([20, 18, 12, 5, -2, -9, -4, 8, 19, 24, 21], float),
+    "knee_flexion_deg": np.array([4, 15, 18, 12, 6, 10, 37, 60, 53, 22, 4], float),
+    "ankle_dorsiflexion_deg": np.array([0, -4, 3, 6, 9, 5, -14, -11, -3, 0, -1], float),
+    "hip_moment_Nm_kg": np.array([0.2, 0.6, 0.35, 0.05, -0.35, -0.6, -0.3, -0.1, 0.0, 0.25, 0.2]),
+    "knee_moment_Nm_kg": np.array([0.0, 0.5, 0.45, 0.05, -0.25, -0.15, 0.1, 0.05, -0.05, -0.25, -0.1]),
+    "ankle_moment_Nm_kg": np.array([0.0, 0.05, 0.5, 0.9, 1.25, 1.45, 0.15, 0.0, 0.0, 0.0, 0.0]),
+    "grf_fore_aft_bw": np.array([0.0, -0.17, -0.12, -0.03, 0.08, 0.19, 0.0, 0.0, 0.0, 0.0, 0.0]),
+    "grf_vertical_bw": np.array([0.0, 1.05, 1.0, 0.78, 0.9, 1.1, 0.05, 0.0, 0.0, 0.0, 0.0]),
+}
+
+# --- the plotted signals: key, panel title, unit ------------------------------------------------------------
+KINEMATICS = (
+    ("trunk_pitch_deg", "trunk pitch (forward lean +)", "deg"),
+    ("trunk_roll_deg", "trunk roll (lean right +)", "deg"),
+    ("trunk_yaw_deg", "trunk yaw (left +, cycle mean removed)", "deg"),
+    ("hip_abduction_deg", "hip abduction (φ_r)", "deg"),
+    ("hip_flexion_deg", "hip flexion (180° − φ_h)", "deg"),
+    ("knee_flexion_deg", "knee flexion (180° − φ_k)", "deg"),
+    ("ankle_dorsiflexion_deg", "ankle dorsiflexion (90° − φ_a)", "deg"),
+)
+TORQUES = (
+    ("hip_abd_moment_Nm_kg", "hip abduction torque", "N m/kg"),
+    ("hip_moment_Nm_kg", "hip extension torque", "N m/kg"),
+    ("knee_moment_Nm_kg", "knee extension torque", "N m/kg"),
+    ("ankle_moment_Nm_kg", "ankle plantarflexion torque", "N m/kg"),
+)
+GRF = (
+    ("grf_fore_aft_bw", "fore-aft GRF (forward +)", "body weights"),
+    ("grf_medial_bw", "medio-lateral GRF (medial +)", "body weights"),
+    ("grf_vertical_bw", "vertical GRF", "body weights"),
+)
+MECHANICS = KINEMATICS + TORQUES + GRF
+DEMEAN = ("trunk_yaw_deg",)  # heading drifts over a run: compare its within-cycle oscillation only
+
+
+def _membership() -> dict[str, tuple[int, ...]]:
+    from reflexjax.spinal import MEMBERSHIP
+
+    return MEMBERSHIP
+
+
+# --- gait cycles --------------------------------------------------------------------------------------------
+
+
+@dataclasses.dataclass(frozen=True)
+class Cycle:
+    """One gait cycle: from the heel strike at row ``i0`` (time ``t0``) to the next one at ``i1``."""
+
+    i0: int
+    i1: int
+    t0: float
+    t1: float
+
+    @property
+    def duration(self) -> float:
+        return self.t1 - self.t0
+
+
+def heel_strikes(t: np.ndarray, contact: np.ndarray, min_swing: float = MIN_SWING) -> np.ndarray:
+    """Row indices of heel strikes: rising edges of ``contact`` after at least ``min_swing`` s airborne."""
+    t = np.asarray(t, float)
+    c = np.asarray(contact) > 0.5
+    out: list[int] = []
+    lift: float | None = None  # time the foot left the ground
+    for i in range(1, len(c)):
+        if c[i - 1] and not c[i]:
+            lift = t[i]
+        elif c[i] and not c[i - 1] and lift is not None and t[i] - lift >= min_swing - 1e-9:
+            out.append(i)
+            lift = None
+    return np.asarray(out, dtype=int)
+
+
+def gait_cycles(trace: Any, leg: int = 0, min_swing: float = MIN_SWING) -> list[Cycle]:
+    """Complete gait cycles of ``leg`` (0 = left) between consecutive heel strikes of a trace."""
+    t = np.asarray(trace.t, float)
+    hs = heel_strikes(t, np.asarray(trace.contact)[:, leg], min_swing)
+    return [Cycle(int(a), int(b), float(t[a]), float(t[b])) for a, b in zip(hs[:-1], hs[1:], strict=True)]
+
+
+@dataclasses.dataclass
+class CycleAverage:
+    """Signals on 0–100 % of the gait cycle: mean and SD over the cycles used."""
+
+    pct: np.ndarray  # (101,)
+    mean: dict[str, np.ndarray]
+    sd: dict[str, np.ndarray]
+    used: list[Cycle]  # the cycles averaged (one pseudo-cycle = the whole record when ``partial``)
+    n_complete: int  # complete cycles in the whole record
+    partial: bool  # True when no complete cycle existed
+    note: str  # how the cycles were chosen (printed in summary.md)
+
+    @property
+    def n_used(self) -> int:
+        return len(self.used)
+
+    @property
+    def stance_pct(self) -> float:
+        """Share of the cycle with the foot on the ground (%), from the mean contact curve."""
+        c = self.mean.get("contact")
+        return float("nan") if c is None else float(100.0 * np.mean(c[:-1]))
+
+    @property
+    def toe_off_pct(self) -> float:
+        """First point of the cycle where the mean contact drops below one half (%)."""
+        c = self.mean.get("contact")
+        if c is None:
+            return float("nan")
+        below = np.nonzero(c < 0.5)[0]
+        return float(self.pct[below[0]]) if below.size else float("nan")
+
+
+def normalise_cycle(t: np.ndarray, signals: Mapping[str, np.ndarray], cycles: Sequence[Cycle],
+                    t_from: float = T_FROM, last: int | None = None, demean: Sequence[str] = DEMEAN
+                    ) -> CycleAverage:
+    """Resample every signal (rows at times ``t``) onto 0–100 % of each cycle and average.
+
+    Uses the last ``last`` (default: all) complete cycles that start at or after ``t_from``. With no such
+    cycle, all complete cycles are used; with none at all, the whole record is stretched onto 0–100 % as
+    one pseudo-cycle (``partial``). ``note`` says which case applied. Keys in ``demean`` have each
+    cycle's mean removed before averaging.
+    """
+    t = np.asarray(t, float)
+    cycles = list(cycles)
+    late = [c for c in cycles if c.t0 >= t_from - 1e-9]
+    partial = False
+    if late:
+        used = late if last is None else late[-last:]
+        note = f"mean of the last {len(used)} of {len(late)} complete cycles after {t_from:g} s"
+    elif cycles:
+        used = cycles if last is None else cycles[-last:]
+        note = (f"fewer than one complete cycle after {t_from:g} s: mean of {len(used)} complete cycle(s) "
+                f"from {used[0].t0:.2f} s (start-up transient included)")
+    else:
+        partial = True
+        used = [Cycle(0, len(t) - 1, float(t[0]), float(t[-1]))] if len(t) > 1 else []
+        note = (f"no complete gait cycle in the {t[-1] - t[0] if len(t) > 1 else 0:.2f} s record: the whole "
+                "record is stretched onto 0–100 % (not a gait cycle)")
+    if not used:
+        raise UserError("report: the trace has fewer than two rows; simulate longer")
+    mean: dict[str, np.ndarray] = {}
+    sd: dict[str, np.ndarray] = {}
+    for key, x in signals.items():
+        x = np.asarray(x, float)
+        rows = []
+        for c in used:
+            seg_t, seg = t[c.i0:c.i1 + 1], x[c.i0:c.i1 + 1]
+            y = np.interp(c.t0 + PCT / 100.0 * (c.t1 - c.t0), seg_t, seg)
+            rows.append(y - np.mean(y) if key in demean else y)
+        arr = np.stack(rows)
+        mean[key] = arr.mean(axis=0)
+        sd[key] = arr.std(axis=0)
+    return CycleAverage(pct=PCT.copy(), mean=mean, sd=sd, used=used, n_complete=len(cycles), partial=partial,
+                        note=note)
+
+
+def cycle_signals(trace: Any, mass: float, leg: int = 0) -> dict[str, np.ndarray]:
+    """Per-row signals of one leg in report units (deg, N m/kg, body weights) plus the activation data."""
+    from reflexjax.body import G
+
+    deg = 180.0 / math.pi
+    phi = np.asarray(trace.phi, float)[:, leg]
+    tau = np.asarray(trace.torque, float)[:, leg] / mass
+    trunk = np.asarray(trace.trunk, float)
+    yaw = np.unwrap(trunk[:, 2])
+    grf = np.asarray(trace.grf, float)[:, leg] / (mass * G)
+    fore = grf[:, 0] * np.cos(yaw) + grf[:, 1] * np.sin(yaw)
+    left = -grf[:, 0] * np.sin(yaw) + grf[:, 1] * np.cos(yaw)
+    s: dict[str, np.ndarray] = {
+        "trunk_pitch_deg": trunk[:, 0] * deg,
+        "trunk_roll_deg": trunk[:, 1] * deg,
+        "trunk_yaw_deg": yaw * deg,
+        "hip_abduction_deg": phi[:, 0] * deg,
+        "hip_flexion_deg": 180.0 - phi[:, 1] * deg,
+        "knee_flexion_deg": 180.0 - phi[:, 2] * deg,
+        "ankle_dorsiflexion_deg": 90.0 - phi[:, 3] * deg,
+        "hip_abd_moment_Nm_kg": tau[:, 0],
+        "hip_moment_Nm_kg": tau[:, 1],
+        "knee_moment_Nm_kg": tau[:, 2],
+        "ankle_moment_Nm_kg": tau[:, 3],
+        "grf_fore_aft_bw": fore,
+        "grf_medial_bw": -left if leg == 0 else left,  # the medial side of the left leg is the body's right
+        "grf_vertical_bw": grf[:, 2],
+        "contact": np.asarray(trace.contact, float)[:, leg],
+    }
+    A = np.asarray(trace.A, float)[:, leg]
+    stim = np.asarray(trace.stim, float)[:, leg]
+    pre = np.asarray(trace.prestim, float)[:, leg]
+    contrib = np.asarray(trace.contrib, float)[:, leg]
+    members = _membership()
+    for j, m in enumerate(MUSCLES):
+        s[f"A_{m}"] = A[:, j]
+        s[f"stim_{m}"] = stim[:, j]
+        s[f"prestim_{m}"] = pre[:, j]
+        for k in members[m]:
+            s[f"contrib_{m}_M{k}"] = contrib[:, j, k - 1]
+    return s
+
+
+def pearson(a: np.ndarray, b: np.ndarray) -> float:
+    """Pearson correlation of two equally long curves (nan if either is constant or not finite)."""
+    a, b = np.asarray(a, float), np.asarray(b, float)
+    if not (np.all(np.isfinite(a)) and np.all(np.isfinite(b))) or np.std(a) < 1e-12 or np.std(b) < 1e-12:
+        return float("nan")
+    return float(np.corrcoef(a, b)[0, 1])
+
+
+def reference_r(avg: CycleAverage) -> dict[str, float]:
+    """Pearson R of each model curve against :data:`WINTER_REF`, at the reference's 0, 10, …, 100 %."""
+    out = {}
+    for key, ref in WINTER_REF.items():
+        if key in avg.mean:
+            out[key] = pearson(np.interp(REF_PCT, avg.pct, avg.mean[key]), ref)
+    return out
+
+
+# --- tracing ------------------------------------------------------------------------------------------------
+
+
+@dataclasses.dataclass
+class TraceRun:
+    """One traced rollout: the rollout object, its summary and the record (NumPy arrays)."""
+
+    rollout: Any  # reflexjax.rollout.Rollout
+    summary: Any  # reflexjax.rollout.Summary of NumPy scalars
+    trace: Any  # reflexjax.rollout.Trace of NumPy arrays, cut at the fall
+    every: int
+    compile_s: float
+    run_s: float
+
+
+def rollout_key(cfg: Any, duration: float) -> Any:
+    """``cfg`` with every field that cannot change the rollout reset: the run name and seed, the
+    optimiser, the file it came from, the target speed, the initial parameters and the duration (replaced
+    by ``duration``). Configs with equal keys share one compiled rollout."""
+    from reflexjax.config import OptCfg, RunCfg
+
+    return dataclasses.replace(
+        cfg, run=RunCfg(), optimizer=OptCfg(), source="",
+        controller=dataclasses.replace(cfg.controller, init_params="default"),
+        evaluation=dataclasses.replace(cfg.evaluation, duration=float(duration), v_tgt=0.0),
+    )
+
+
+def cached_rollout(cfg: Any, duration: float) -> Any:
+    """``build_rollout(cfg, duration)``, built once per process for each :func:`rollout_key`."""
+    return _build_rollout(rollout_key(cfg, duration), float(duration))
+
+
+@functools.lru_cache(maxsize=4)
+def _build_rollout(cfg: Any, duration: float) -> Any:
+    from reflexjax.optimize import build_rollout
+
+    return build_rollout(cfg, duration)
+
+
+@functools.lru_cache(maxsize=8)
+def compiled_trace_fn(rollout: Any, every: int, shape: tuple[int, ...]) -> Callable:
+    """The rollout's trace function compiled ahead of time for raw parameters of ``shape``."""
+    import jax
+    import jax.numpy as jnp
+
+    fn = rollout.make_trace_fn(every)
+    return fn.lower(jax.ShapeDtypeStruct(shape, jnp.float32)).compile()
+
+
+def record_every(dt: float) -> int:
+    """Control steps between trace rows for ~:data:`SAMPLE_DT` sampling."""
+    return max(1, int(round(SAMPLE_DT / dt)))
+
+
+def check_duration(duration: float | None, default: float) -> float:
+    d = default if duration is None else float(duration)
+    if not (math.isfinite(d) and 0 < d <= 3600):
+        raise UserError(f"--duration must be in (0, 3600] s, got {duration}")
+    return d
+
+
+def run_trace(cfg: Any, raw: np.ndarray, duration: float | None = None, status: Status | None = None
+              ) -> TraceRun:
+    """Simulate ``raw`` under ``cfg`` for ``duration`` s (default: the config's) and record a trace."""
+    import jax
+    import jax.numpy as jnp
+
+    status = status or Status()
+    dur = check_duration(duration, cfg.evaluation.duration)
+    with status.stage(f"building the {cfg.body.variant} body and rollout"):
+        ro = cached_rollout(cfg, dur)
+    every = record_every(ro.dt)
+    if ro.n_steps // every < 2:
+        raise UserError(f"--duration {dur:g} s is too short for a trace (need >= {2 * every * ro.dt:g} s)")
+    x = jnp.asarray(raw, jnp.float32)
+    t0 = time.perf_counter()
+    with status.stage(f"compiling the {dur:g} s rollout (one XLA program; cached after the first time)"):
+        fn = compiled_trace_fn(ro, every, tuple(x.shape))
+    t1 = time.perf_counter()
+    with status.stage(f"simulating {dur:g} s ({ro.n_steps} steps of {ro.dt * 1e3:g} ms)"):
+        summ, tr = jax.block_until_ready(fn(x))
+    t2 = time.perf_counter()
+    summ = jax.tree.map(np.asarray, summ)
+    tr = jax.tree.map(np.asarray, tr)
+    alive = np.asarray(tr.t) <= float(summ.duration) + 0.5 * ro.dt
+    alive[0] = True
+    tr = jax.tree.map(lambda a: a[alive], tr)
+    return TraceRun(rollout=ro, summary=summ, trace=tr, every=every, compile_s=t1 - t0, run_s=t2 - t1)
+
+
+# --- figures ------------------------------------------------------------------------------------------------
+
+
+def _plt():
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    return plt
+
+
+def _panel(ax, avg: CycleAverage, key: str, title: str, unit: str, r: Mapping[str, float]) -> None:
+    m, s = avg.mean[key], avg.sd[key]
+    toe = avg.toe_off_pct
+    if math.isfinite(toe) and not avg.partial:
+        ax.axvspan(0, toe, color="0.93", lw=0)
+    if key in WINTER_REF:
+        ax.plot(REF_PCT, WINTER_REF[key], color="0.55", lw=2.0, marker="o", ms=3, label="human (Winter 1991)")
+    if avg.n_used > 1:
+        ax.fill_between(avg.pct, m - s, m + s, color="C0", alpha=0.25, lw=0)
+    ax.plot(avg.pct, m, color="C0", lw=1.6, label="model")
+    ax.axhline(0, color="0.7", lw=0.6)
+    ttl = title if key not in r else f"{title}\nR = {r[key]:.2f}"
+    ax.set_title(ttl, fontsize=9)
+    ax.set_ylabel(unit, fontsize=8)
+    ax.set_xlim(0, 100)
+    ax.tick_params(labelsize=7)
+
+
+def _caption(avg: CycleAverage, leg: int, reference: bool = True) -> str:
+    if avg.partial:
+        parts = [f"{LEG_NAMES[leg]} leg: NO complete gait cycle, whole record stretched onto 0–100 %"]
+    else:
+        parts = [f"{LEG_NAMES[leg]} leg, mean{' ± SD' if reference else ''} of {avg.n_used} cycle(s)",
+                 f"shaded: stance (0–{avg.toe_off_pct:.0f} %)"]
+    if reference:
+        parts.append(f"grey: {REF_SOURCE}")
+    return "; ".join(parts)
+
+
+def _mech_figure(path: Path, avg: CycleAverage, panels: Sequence[tuple[str, str, str]], ncols: int,
+                 r: Mapping[str, float], leg: int, title: str) -> None:
+    plt = _plt()
+    nrows = math.ceil(len(panels) / ncols)
+    fig, axes = plt.subplots(nrows, ncols, figsize=(3.2 * ncols, 2.6 * nrows + 0.6), squeeze=False)
+    flat = axes.ravel()
+    for ax, (key, ttl, unit) in zip(flat, panels, strict=False):
+        _panel(ax, avg, key, ttl, unit, r)
+    for ax in flat[len(panels):]:
+        ax.axis("off")
+    for ax in axes[-1]:
+        ax.set_xlabel("gait cycle (%)", fontsize=8)
+    handles, labels = flat[0].get_legend_handles_labels()
+    for ax in flat[: len(panels)]:
+        h, lab = ax.get_legend_handles_labels()
+        if len(h) > len(handles):
+            handles, labels = h, lab
+    fig.suptitle(f"{title}\n{_caption(avg, leg)}", fontsize=9)
+    spare = flat[len(panels):]
+    if len(spare):  # an unused panel holds the legend
+        spare[0].legend(handles, labels, loc="center", fontsize=9, frameon=False)
+        fig.tight_layout()
+    else:
+        fig.legend(handles, labels, loc="lower center", ncol=len(handles), fontsize=8, frameon=False)
+        fig.tight_layout(rect=(0, 0.07, 1, 1))
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def _activation_figure(path: Path, avg: CycleAverage, leg: int) -> None:
+    plt = _plt()
+    members = _membership()
+    colors = plt.get_cmap("tab10")
+    fig, axes = plt.subplots(3, 4, figsize=(13, 8.2), squeeze=False)
+    flat = axes.ravel()
+    toe = avg.toe_off_pct
+    for ax, m in zip(flat, MUSCLES, strict=False):
+        pct = avg.pct
+        if math.isfinite(toe) and not avg.partial:
+            ax.axvspan(0, toe, color="0.95", lw=0)
+        base = avg.mean[f"prestim_{m}"]
+        ax.fill_between(pct, 0, base, color="0.8", lw=0)
+        neg = np.zeros_like(pct)
+        for k in members[m]:
+            c = avg.mean[f"contrib_{m}_M{k}"]
+            up, down = np.maximum(c, 0.0), np.minimum(c, 0.0)
+            ax.fill_between(pct, base, base + up, color=colors(k - 1), lw=0)
+            ax.fill_between(pct, neg + down, neg, color=colors(k - 1), lw=0)
+            base, neg = base + up, neg + down
+        ax.plot(pct, avg.mean[f"A_{m}"], color="k", lw=1.4)
+        ax.axhline(0, color="0.5", lw=0.5)
+        lo, hi = min(-0.1, float(neg.min()) * 1.05), max(1.0, float(base.max()) * 1.05)
+        clipped = lo < -Y_CLIP or hi > Y_CLIP
+        ax.set_ylim(max(lo, -Y_CLIP), min(hi, Y_CLIP))
+        ax.set_title(f"{m} (axis clipped)" if clipped else m, fontsize=10)
+        ax.set_xlim(0, 100)
+        ax.tick_params(labelsize=7)
+    legend_ax = flat[len(MUSCLES)]
+    legend_ax.axis("off")
+    from matplotlib.lines import Line2D
+    from matplotlib.patches import Patch
+
+    handles = [Line2D([], [], color="k", lw=1.4, label="activation A"),
+               Patch(color="0.8", label="prestim S0")]
+    handles += [Patch(color=colors(k), label=f"M{k + 1}") for k in range(10)]
+    legend_ax.legend(handles=handles, loc="center", fontsize=8, ncol=2, frameon=False,
+                     title="stacked: contribution to the stimulation")
+    for ax in axes[-1]:
+        ax.set_xlabel("gait cycle (%)", fontsize=8)
+    fig.suptitle(f"muscle activation and reflex-module contributions (cf. paper Figs 4–5)\n"
+                 f"{_caption(avg, leg, reference=False)}", fontsize=10)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+# --- the report ---------------------------------------------------------------------------------------------
+
+
+@dataclasses.dataclass
+class Report:
+    """What :func:`write_report` produced."""
+
+    out: Path
+    files: list[Path]
+    average: CycleAverage
+    r: dict[str, float]
+    evaluation: dict[str, Any]
+
+
+Y_CLIP = 1.5  # activation panels: transient contributions beyond this are cut off
+
+FIGURES = ("kinematics.png", "torques.png", "grf.png", "activations.png")
+
+
+def write_report(out: str | Path, run: TraceRun, v_tgt: float, leg: int = 0,
+                 meta: Mapping[str, Any] | None = None, t_from: float = T_FROM,
+                 last: int | None = None) -> Report:
+    """Write the four figures, ``summary.md`` and ``cycle.csv`` of a traced rollout into ``out``."""
+    from reflexjax.optimize import summary_dict
+
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    tr = run.trace
+    mass = float(run.rollout.mass)
+    cycles = gait_cycles(tr, leg)
+    avg = normalise_cycle(tr.t, cycle_signals(tr, mass, leg), cycles, t_from=t_from, last=last)
+    r = reference_r(avg)
+    who = LEG_NAMES[leg]
+    _mech_figure(out / "kinematics.png", avg, KINEMATICS, 4, r, leg, f"kinematics ({who} leg)")
+    _mech_figure(out / "torques.png", avg, TORQUES, 4, r, leg, f"muscle joint torques ({who} leg)")
+    _mech_figure(out / "grf.png", avg, GRF, 3, r, leg, f"ground reaction force ({who} foot, heading frame)")
+    _activation_figure(out / "activations.png", avg, leg)
+    _write_csv(out / "cycle.csv", avg)
+    ev = summary_dict(run.summary, v_tgt)
+    _write_markdown(out / "summary.md", run, avg, r, ev, leg, dict(meta or {}))
+    files = [out / f for f in (*FIGURES, "summary.md", "cycle.csv")]
+    return Report(out=out, files=files, average=avg, r=r, evaluation=ev)
+
+
+def _write_csv(path: Path, avg: CycleAverage) -> None:
+    keys = list(avg.mean)
+    cols = [avg.pct] + [avg.mean[k] for k in keys] + [avg.sd[k] for k, _, _ in MECHANICS]
+    header = ["pct", *keys, *(f"{k}_sd" for k, _, _ in MECHANICS)]
+    np.savetxt(path, np.column_stack(cols), delimiter=",", header=",".join(header), comments="", fmt="%.6g")
+
+
+def _fmt(v: Any) -> str:
+    if isinstance(v, float):
+        return "–" if not math.isfinite(v) else f"{v:.4g}"
+    if isinstance(v, list):
+        return "[" + ", ".join(_fmt(x) for x in v) + "]"
+    return "–" if v is None else str(v)
+
+
+def _write_markdown(path: Path, run: TraceRun, avg: CycleAverage, r: Mapping[str, float],
+                    ev: Mapping[str, Any], leg: int, meta: Mapping[str, Any]) -> None:
+    tr = run.trace
+    t = np.asarray(tr.t)
+    hs = heel_strikes(t, np.asarray(tr.contact)[:, leg])
+    lines = ["# reflexjax gait report", ""]
+    for k, v in meta.items():
+        lines.append(f"* **{k}**: {v}")
+    lines += [f"* **recorded**: {t[0]:.3f}–{t[-1]:.3f} s, one row every {run.every} control steps "
+              f"({run.every * run.rollout.dt * 1e3:g} ms)",
+              f"* **wall time**: compile {run.compile_s:.1f} s, simulate {run.run_s:.2f} s", "",
+              "## Evaluation", "", "| quantity | value |", "|---|---|"]
+    lines += [f"| {k} | {_fmt(v)} |" for k, v in ev.items()]
+    dur = [c.duration for c in avg.used]
+    lines += ["", f"## Gait cycle ({LEG_NAMES[leg]} leg)", "",
+              f"* heel strikes: {len(hs)}; complete cycles: {avg.n_complete}; averaged: "
+              f"{0 if avg.partial else avg.n_used}",
+              f"* {avg.note}"]
+    if not avg.partial:
+        lines += [f"* cycle duration: {np.mean(dur):.3f} ± {np.std(dur):.3f} s "
+                  f"(cadence {120.0 / np.mean(dur):.0f} steps/min)"]
+    lines += [f"* stance: {avg.stance_pct:.1f} % of the cycle (toe-off at {avg.toe_off_pct:.0f} %; "
+              "paper and human ≈ 60 %)", "",
+              "## Correlation with the human reference", "",
+              f"Pearson R of the model's mean curve against {REF_SOURCE} at 0, 10, …, 100 % of the cycle "
+              "(see docs/report.md for the provenance).", "", "| curve | R |", "|---|---|"]
+    lines += [f"| {short_name(k)} | {_fmt(v)} |" for k, v in r.items()]
+    if avg.partial:
+        lines += ["", "*No complete gait cycle: these R values compare a stretched record, not a cycle.*"]
+    lines += ["", "## Figures", ""]
+    lines += [f"![{f}]({f})" for f in FIGURES]
+    lines += ["", "`cycle.csv` holds every normalised curve (mean over the cycles used, `_sd` = SD).", ""]
+    path.write_text("\n".join(lines))
+
+
+# --- loading a source ---------------------------------------------------------------------------------------
+
+
+def _config_from_json(path: Path) -> Any:
+    """The config an optimisation run saved (``config.json``); its init_params is irrelevant here."""
+    from reflexjax.config import from_dict
+
+    try:
+        data = json.loads(path.read_text())
+    except (OSError, json.JSONDecodeError) as err:
+        raise UserError(f"{path}: cannot read the run's config ({err})") from None
+    if not isinstance(data, dict):
+        raise UserError(f"{path}: expected a JSON object of config sections")
+    if isinstance(data.get("controller"), dict):
+        data["controller"]["init_params"] = "default"
+    return from_dict(data, source=str(path))
+
+
+def load_source(source: str | Path, config: str | None) -> tuple[np.ndarray, Any, Path]:
+    """Parameters, config and parameter-file path of a run directory or a parameter JSON file.
+
+    A run directory holds ``best_params.json`` and maybe ``config.json``; ``config`` (a TOML file)
+    overrides the run's config; a parameter file without ``config`` uses the default ``Config()``.
+    """
+    from reflexjax import params as prm
+    from reflexjax.config import Config, load_config
+
+    p = Path(source)
+    if p.is_dir():
+        params = p / "best_params.json"
+        if not params.is_file():
+            raise UserError(f"{p}: run directory without best_params.json")
+        if config is not None:
+            cfg = load_config(config)
+        elif (p / "config.json").is_file():
+            cfg = _config_from_json(p / "config.json")
+        else:
+            cfg = Config()
+    elif p.is_file():
+        params = p
+        cfg = Config() if config is None else load_config(config)
+    else:
+        raise UserError(f"{p}: no such run directory or parameter file")
+    return prm.load_json(params), cfg, params
+
+
+def report_command(source: str, out: str, config: str | None, duration: float | None) -> int:
+    """``reflexjax report SOURCE --out DIR``: one traced rollout → figures, summary.md, cycle.csv."""
+    raw, cfg, params = load_source(source, config)
+    run = run_trace(cfg, raw, duration)
+    rep = write_report(out, run, cfg.evaluation.v_tgt, meta={"params": params, "config": cfg.source,
+                                                             "duration_s": run.rollout.cfg.duration})
+    _print_report(rep)
+    return 0
+
+
+def _print_report(rep: Report) -> None:
+    avg = rep.average
+    print(f"report in {rep.out}: {', '.join(f.name for f in rep.files)}")
+    print(f"  {avg.note}; stance {avg.stance_pct:.1f} %")
+    print("  R vs human: " + ", ".join(f"{short_name(k)} {_fmt(v)}" for k, v in rep.r.items()))
+
+
+def short_name(key: str) -> str:
+    """A signal key without its unit suffix (``knee_flexion_deg`` → ``knee_flexion``)."""
+    for suffix in ("_deg", "_Nm_kg", "_bw"):
+        if key.endswith(suffix):
+            return key[: -len(suffix)]
+    return key
+
+
+# --- progress -----------------------------------------------------------------------------------------------
+
+
+class Status:
+    """A spinner with elapsed time per stage on a terminal (stderr), plain lines otherwise."""
+
+    def __init__(self, enabled: bool | None = None, quiet: bool = False):
+        self.tty = sys.stderr.isatty() if enabled is None else enabled
+        self.quiet = quiet
+
+    @contextlib.contextmanager
+    def stage(self, text: str) -> Iterator[None]:
+        t0 = time.perf_counter()
+        if self.quiet:
+            yield
+            return
+        if self.tty:
+            from rich.console import Console
+            from rich.progress import Progress, SpinnerColumn, TextColumn, TimeElapsedColumn
+
+            con = Console(stderr=True)
+            with Progress(SpinnerColumn(), TextColumn("{task.description}"), TimeElapsedColumn(), console=con,
+                          transient=True) as prog:
+                prog.add_task(text, total=None)
+                yield
+            con.print(f"[green]✓[/] {text} [dim]({time.perf_counter() - t0:.1f} s)[/]")
+        else:
+            print(f"{text} ...", file=sys.stderr, flush=True)
+            yield
+            print(f"  done in {time.perf_counter() - t0:.1f} s", file=sys.stderr, flush=True)
+
+
+# --- demo ---------------------------------------------------------------------------------------------------
+
+
+def repo_root() -> Path:
+    """The checkout root (the parent of the ``reflexjax`` package folder)."""
+    return Path(__file__).resolve().parent.parent
+
+
+SHIPPED_GAIT = Path("experiments") / "results" / "walk_1p2" / "best_params.json"
+SHIPPED_CONFIG = Path("experiments") / "walk_1p2.toml"
+PUBLIC_LABEL = "public starting vector param_02cm (reflexjax/data/param_02cm.json)"
+
+
+def demo_params() -> tuple[np.ndarray, Any, str, bool]:
+    """(raw, config, label, shipped): the shipped gait with its run's config if present, else the public
+    starting vector with the default config."""
+    from reflexjax import params as prm
+    from reflexjax.config import Config, load_config
+
+    root = repo_root()
+    gait = root / SHIPPED_GAIT
+    if gait.is_file():
+        raw, cfg, _ = load_source(gait.parent, None)
+        if not (gait.parent / "config.json").is_file() and (root / SHIPPED_CONFIG).is_file():
+            cfg = load_config(root / SHIPPED_CONFIG)
+        return raw, cfg, str(gait), True
+    return prm.default_raw(), Config(), PUBLIC_LABEL, False
+
+
+def demo_command(out: str, duration: float) -> int:
+    """``reflexjax demo``: evaluate the shipped gait, write summary.json, the report and a video."""
+    from reflexjax.optimize import device_name, summary_dict
+    from reflexjax.render import RenderUnavailable, render_trace
+
+    out_dir = Path(out)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    raw, cfg, label, shipped = demo_params()
+    if shipped:
+        print(f"demo: shipped gait {label}", file=sys.stderr)
+    else:
+        print(f"demo: {SHIPPED_GAIT} not found; using the {label}", file=sys.stderr)
+    t0 = time.perf_counter()
+    run = run_trace(cfg, raw, duration)
+    summary: dict[str, Any] = {
+        **summary_dict(run.summary, cfg.evaluation.v_tgt),
+        "metabolic_model": cfg.evaluation.metabolic, "params": label, "config": cfg.source,
+        "simulated_s": run.rollout.cfg.duration, "device": device_name(),
+        "wall_time_s": {"compile": run.compile_s, "simulate": run.run_s},
+    }
+    summary_path = out_dir / "summary.json"
+    summary_path.write_text(json_text(summary))
+    status = Status()
+    with status.stage("writing the gait-cycle report"):
+        meta = {"params": label, "config": cfg.source, "duration_s": run.rollout.cfg.duration,
+                "device": summary["device"]}
+        rep = write_report(out_dir, run, cfg.evaluation.v_tgt, meta=meta)
+    summary["report"] = {"dir": str(out_dir), "cycles": rep.average.n_used if not rep.average.partial else 0,
+                         "note": rep.average.note, "stance_pct": rep.average.stance_pct,
+                         "r_vs_human": rep.r}
+    video = out_dir / "walk.mp4"
+    try:
+        with status.stage("rendering walk.mp4"):
+            info = render_trace(run.rollout.body, run.trace, video)
+        summary["render"] = {"ok": True, **info.to_dict()}
+    except RenderUnavailable as err:
+        summary["render"] = {"ok": False, "reason": str(err)}
+        print(f"demo: no video: {err}", file=sys.stderr)
+    except (UserError, OSError, RuntimeError, ValueError) as err:  # never let the video sink the demo
+        summary["render"] = {"ok": False, "reason": f"{type(err).__name__}: {err}"}
+        print(f"demo: no video: {type(err).__name__}: {err}", file=sys.stderr)
+    summary["wall_time_s"]["total"] = time.perf_counter() - t0
+    summary_path.write_text(json_text(summary))
+    _print_demo(summary, rep, summary_path, video)
+    return 0
+
+
+def json_text(obj: Any) -> str:
+    """Strict JSON (non-finite numbers become null, paths and other objects strings)."""
+
+    def clean(x: Any) -> Any:
+        if isinstance(x, Mapping):
+            return {str(k): clean(v) for k, v in x.items()}
+        if isinstance(x, list | tuple):
+            return [clean(v) for v in x]
+        if isinstance(x, bool | np.bool_):
+            return bool(x)
+        if isinstance(x, int | np.integer):
+            return int(x)
+        if isinstance(x, float | np.floating):
+            return float(x) if math.isfinite(float(x)) else None
+        return x if x is None or isinstance(x, str) else str(x)
+
+    return json.dumps(clean(obj), indent=2, allow_nan=False) + "\n"
+
+
+def _print_demo(summary: Mapping[str, Any], rep: Report, summary_path: Path, video: Path) -> None:
+    s = summary
+    fell = f"fell at {s['fall_time_s']:.2f} s" if s["fell"] else "did not fall"
+    print(f"demo: {s['simulated_s']:g} s simulated on {s['device']}: {fell}, {s['distance_m']:.2f} m, "
+          f"speed {s['speed_mps']:.2f} m/s, CoT {s['cost_of_transport']:.2f} J/(kg m), steady {s['steady']}, "
+          f"cost {s['cost']:.4g}")
+    print(f"  summary   {summary_path}")
+    print(f"  report    {rep.out / 'summary.md'} (+ {', '.join(FIGURES)}, cycle.csv)")
+    r = s["render"]
+    print(f"  video     {video}" if r["ok"] else f"  video     not written: {r['reason']}")

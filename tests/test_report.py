@@ -1,0 +1,159 @@
+"""Gait report, demo and video (docs/report.md) on one compiled 1 s rollout."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+from types import SimpleNamespace
+
+import numpy as np
+import pytest
+
+from reflexjax import params as prm
+from reflexjax import report
+from reflexjax.errors import UserError
+from reflexjax.render import RenderUnavailable, render_trace
+
+DURATION = 1.0  # s simulated; the smoke config's evaluation length, so its compiled rollout is shared
+PNG_MAGIC = b"\x89PNG\r\n\x1a\n"
+
+
+@pytest.fixture(scope="module")
+def traced(root: Path, smoke_cfg):
+    """One traced 1 s rollout of the public vector (compiled once, reused by every command below)."""
+    run = report.run_trace(smoke_cfg, prm.default_raw(), DURATION, status=report.Status(quiet=True))
+    return root / "experiments" / "smoke.toml", run
+
+
+@pytest.fixture(scope="module")
+def report_dir(tmp_path_factory, traced) -> Path:
+    """``report_command`` on a parameter file: reuses the fixture's compiled rollout (same config key)."""
+    config, _ = traced
+    tmp = tmp_path_factory.mktemp("report")
+    params = tmp / "params.json"
+    prm.save_json(params, prm.default_raw())
+    out = tmp / "out"
+    assert report.report_command(str(params), str(out), str(config), DURATION) == 0
+    return out
+
+
+def _check_png(path: Path) -> None:
+    import imageio.v2 as iio
+
+    assert path.is_file(), path
+    assert path.read_bytes()[:8] == PNG_MAGIC, path
+    img = iio.imread(path)
+    assert img.ndim == 3 and img.shape[0] > 200 and img.shape[1] > 300, (path, img.shape)
+    assert img.std() > 1.0, f"{path} is blank"
+
+
+def test_report_files(report_dir: Path):
+    for name in report.FIGURES:
+        _check_png(report_dir / name)
+    md = (report_dir / "summary.md").read_text()
+    assert "## Evaluation" in md and "cost_of_transport" in md and "stance" in md
+    assert "no complete gait cycle" in md  # 1 s holds no complete left cycle: the fallback is stated
+    for name in report.FIGURES:
+        assert f"]({name})" in md
+
+
+def test_cycle_csv_finite(report_dir: Path):
+    path = report_dir / "cycle.csv"
+    header = path.read_text().splitlines()[0].split(",")
+    data = np.loadtxt(path, delimiter=",", skiprows=1)
+    assert data.shape == (report.N_POINTS, len(header))
+    assert np.all(np.isfinite(data))
+    np.testing.assert_allclose(data[:, 0], np.linspace(0, 100, report.N_POINTS))
+    for key in ("hip_flexion_deg", "knee_flexion_deg", "ankle_dorsiflexion_deg", "grf_vertical_bw", "A_SOL",
+                "contrib_SOL_M1", "hip_flexion_deg_sd"):
+        assert key in header, key
+
+
+def test_gait_cycles_and_normalise_synthetic():
+    """Three 1 s cycles with 60 % stance: heel strikes, 0–100 % resampling and the cycle choice."""
+    rows = np.arange(1, 841)  # 5 ms rows, 200 per cycle, heel strikes at rows 300, 500, 700
+    t = rows * 0.005
+    phase = np.mod(rows - 100, 200) / 200.0
+    contact = np.where(rows < 100, 1.0, (phase < 0.6).astype(float))
+    contact[303] = 0.0  # a one-row bounce after a heel strike is no new cycle
+    trace = SimpleNamespace(t=t, contact=np.stack([contact, 1.0 - contact], axis=1))
+    cycles = report.gait_cycles(trace, 0)
+    assert [round(c.t0, 3) for c in cycles] == [1.5, 2.5]
+    wave = np.sin(2 * np.pi * phase)
+    avg = report.normalise_cycle(t, {"x": wave, "contact": contact}, cycles, t_from=2.0)
+    assert avg.n_used == 1 and not avg.partial and "after 2 s" in avg.note
+    np.testing.assert_allclose(avg.mean["x"], np.sin(2 * np.pi * report.PCT / 100), atol=0.02)
+    assert avg.stance_pct == pytest.approx(60.0, abs=1.5)
+    assert avg.toe_off_pct == pytest.approx(60.0, abs=1.5)
+    early = report.normalise_cycle(t, {"x": wave}, cycles, t_from=3.0)
+    assert early.n_used == 2 and "fewer than one complete cycle" in early.note
+    none = report.normalise_cycle(t[:100], {"x": wave[:100]}, [], t_from=2.0)
+    assert none.partial and "no complete gait cycle" in none.note
+
+
+def test_reference_curves():
+    for key, ref in report.WINTER_REF.items():
+        assert ref.shape == report.REF_PCT.shape, key
+        assert any(key == k for k, _, _ in report.MECHANICS), key
+    knee = report.WINTER_REF["knee_flexion_deg"]
+    assert report.pearson(knee, knee) == pytest.approx(1.0)
+    assert np.isnan(report.pearson(knee, np.zeros_like(knee)))
+
+
+def test_report_source_errors(tmp_path: Path):
+    with pytest.raises(UserError, match="no such run directory"):
+        report.load_source(tmp_path / "missing", None)
+    with pytest.raises(UserError, match="best_params.json"):
+        report.load_source(tmp_path, None)
+
+
+def test_render_mp4(traced, tmp_path: Path):
+    _, run = traced
+    out = tmp_path / "walk.mp4"
+    try:
+        info = render_trace(run.rollout.body, run.trace, out, fps=15, width=320, height=240)
+    except RenderUnavailable as err:
+        print(f"render skipped: {err}")
+        pytest.skip(str(err))
+    assert out.is_file() and out.stat().st_size > 1000
+    assert out.read_bytes()[4:8] == b"ftyp"  # an MP4 container
+    assert info.frames == pytest.approx(15 * DURATION, abs=1) and info.backend
+    assert _mp4_frames(out) == (info.frames, 320, 240)
+
+
+def _mp4_frames(path: Path) -> tuple[int, int, int]:
+    """(frames, width, height) of a video, decoded by imageio-ffmpeg's ffmpeg (spawned, not forked)."""
+    import re
+    import subprocess
+
+    import imageio_ffmpeg
+
+    p = subprocess.run([imageio_ffmpeg.get_ffmpeg_exe(), "-nostdin", "-i", str(path), "-f", "null", "-"],
+                       capture_output=True, text=True, close_fds=False, stdin=subprocess.DEVNULL, timeout=60)
+    frames = re.findall(r"frame=\s*(\d+)", p.stderr)
+    size = re.search(r"Video: .*?, (\d+)x(\d+)", p.stderr)
+    assert frames and size, p.stderr[-500:]
+    return int(frames[-1]), int(size.group(1)), int(size.group(2))
+
+
+def test_render_unavailable_names_packages(traced, tmp_path: Path):
+    _, run = traced
+    with pytest.raises(RenderUnavailable, match="libegl1") as err:
+        render_trace(run.rollout.body, run.trace, tmp_path / "x.mp4", backends=["no-such-backend"])
+    assert "no-such-backend" in str(err.value) and isinstance(err.value, UserError)
+
+
+def test_demo(traced, tmp_path: Path, capsys):
+    """The ``make demo`` job at 1 s: summary.json, the report and the video (or the reason it is missing)."""
+    out = tmp_path / "demo"
+    assert report.demo_command(str(out), DURATION) == 0
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["simulated_s"] == DURATION and "device" in summary and summary["params"]
+    for name in report.FIGURES:
+        _check_png(out / name)
+    if summary["render"]["ok"]:
+        assert (out / "walk.mp4").stat().st_size > 1000
+    else:
+        print(f"demo video skipped: {summary['render']['reason']}")
+        assert "MUJOCO_GL" in summary["render"]["reason"]
+    assert "summary.json" in capsys.readouterr().out
