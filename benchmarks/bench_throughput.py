@@ -34,9 +34,7 @@ def _median_time(fn, repeats: int) -> float:
 
 
 def bench_steps(timestep: float, substeps: int, batches: list[int], n_steps: int, repeats: int) -> list[dict]:
-    import jax
     import jax.numpy as jnp
-    from mujoco import mjx
 
     from reflexjax import params as prm
     from reflexjax.body import SolverSettings, load_body
@@ -47,30 +45,41 @@ def bench_steps(timestep: float, substeps: int, batches: list[int], n_steps: int
     raw0 = jnp.asarray(prm.default_raw(), jnp.float32)
     rows = []
     for B in batches:
-        raw = jnp.broadcast_to(raw0, (B, 82))
-        st0 = jax.jit(jax.vmap(ro.init))(raw)
-        ctrl = jax.jit(jax.vmap(prm.to_control))(raw)
-        vstep = jax.vmap(lambda s, c: ro.step(s, c)[0])
-        full = jax.jit(lambda s: jax.lax.scan(lambda s, _: (vstep(s, ctrl), None), s, None, length=n_steps)[0])
-        mx = body.mjx_model
-        vbare = jax.vmap(lambda d: mjx.step(mx, d))
-        bare = jax.jit(lambda d: jax.lax.scan(lambda d, _: (vbare(d), None), d, None, length=n_steps)[0])
-        d0 = st0.data
-        t0 = time.perf_counter()
-        jax.block_until_ready(full(st0))
-        c_full = time.perf_counter() - t0
-        t0 = time.perf_counter()
-        jax.block_until_ready(bare(d0))
-        c_bare = time.perf_counter() - t0
-        tf = _median_time(lambda: jax.block_until_ready(full(st0)), repeats)
-        tb = _median_time(lambda: jax.block_until_ready(bare(d0)), repeats)
-        row = {"batch": B, "n_steps": n_steps, "timestep": timestep, "muscle_substeps": substeps,
-               "full_ms_per_step": 1e3 * tf / n_steps, "bare_ms_per_step": 1e3 * tb / n_steps,
-               "full_world_steps_per_s": B * n_steps / tf, "bare_world_steps_per_s": B * n_steps / tb,
-               "full_over_bare": tf / tb, "compile_full_s": c_full, "compile_bare_s": c_bare}
+        row = _bench_batch(ro, body, raw0, B, n_steps, repeats)
+        row.update(timestep=timestep, muscle_substeps=substeps)
         print(json.dumps(row), flush=True)
         rows.append(row)
     return rows
+
+
+def _bench_batch(ro, body, raw0, B: int, n_steps: int, repeats: int) -> dict:
+    import jax
+    import jax.numpy as jnp
+    from mujoco import mjx
+
+    from reflexjax import params as prm
+
+    raw = jnp.broadcast_to(raw0, (B, 82))
+    st0 = jax.jit(jax.vmap(ro.init))(raw)
+    ctrl = jax.jit(jax.vmap(prm.to_control))(raw)
+    vstep = jax.vmap(lambda s, c: ro.step(s, c)[0])
+    full = jax.jit(lambda s: jax.lax.scan(lambda s, _: (vstep(s, ctrl), None), s, None, length=n_steps)[0])
+    mx = body.mjx_model
+    vbare = jax.vmap(lambda d: mjx.step(mx, d))
+    bare = jax.jit(lambda d: jax.lax.scan(lambda d, _: (vbare(d), None), d, None, length=n_steps)[0])
+    d0 = st0.data
+    t0 = time.perf_counter()
+    jax.block_until_ready(full(st0))
+    c_full = time.perf_counter() - t0
+    t0 = time.perf_counter()
+    jax.block_until_ready(bare(d0))
+    c_bare = time.perf_counter() - t0
+    tf = _median_time(lambda: jax.block_until_ready(full(st0)), repeats)
+    tb = _median_time(lambda: jax.block_until_ready(bare(d0)), repeats)
+    return {"batch": B, "n_steps": n_steps, "full_ms_per_step": 1e3 * tf / n_steps,
+            "bare_ms_per_step": 1e3 * tb / n_steps, "full_world_steps_per_s": B * n_steps / tf,
+            "bare_world_steps_per_s": B * n_steps / tb, "full_over_bare": tf / tb, "compile_full_s": c_full,
+            "compile_bare_s": c_bare}
 
 
 def bench_c_mujoco(timestep: float, n_steps: int = 20000) -> dict:
@@ -121,8 +130,9 @@ def bench_generation(timestep: float, substeps: int, pops: list[int], duration: 
             jax.block_until_ready(out[2])
             times.append(time.perf_counter() - t0)
         steps = int(round(duration / timestep))
-        row = {"population": pop, "duration_s": duration, "timestep": timestep, "generation_wall_s": statistics.median(times),
-               "first_call_s": comp, "world_steps_per_s": pop * steps / statistics.median(times)}
+        med = statistics.median(times)
+        row = {"population": pop, "duration_s": duration, "timestep": timestep, "generation_wall_s": med,
+               "first_call_s": comp, "world_steps_per_s": pop * steps / med}
         print(json.dumps(row), flush=True)
         rows.append(row)
     return rows

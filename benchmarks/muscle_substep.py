@@ -2,7 +2,8 @@
 
 For each control step dt ∈ {0.5, 1, 1.25, 2.5} ms and each number of sub-steps n_sub, the 22 MTUs are
 driven through four scenarios and compared with a float64 reference run with the same dt and
-the same joint-angle path (φ_k + φ̇_k t inside each control step, as in the rollout) but a sub-step of
+the same joint-angle path (φ_k + φ̇_k t inside each control step, as in the rollout, with φ̇_k the
+secant slope so that the path is continuous) but a sub-step of
 0.05 ms (``--ref``):
 
 * ``static``: a 4×4×4×4 grid of joint angles spanning the soft limits (roll −15…50°, hip 90…230°,
@@ -14,14 +15,16 @@ the same joint-angle path (φ_k + φ̇_k t inside each control step, as in the r
   with peak speed a·ω = 8 rad/s (about the fastest joint of normal walking) / 20 rad/s, random phases,
   random stimulation as above.
 
-Tested runs are float32 (the GPU precision) and are advanced sub-step by sub-step with
-``step(..., dt_sub, n_sub=1)`` (the same arithmetic as one ``step(..., dt, n_sub)``) so that the force
-is seen at every sub-step. Reported per (dt, n_sub): max |F − F_ref|/F_max over all worlds, muscles and
-control steps (%) per scenario, the max error of the step-mean joint torque (N m), the worst extra total
-variation of F̃ over a run (Σ|ΔF̃| over all sub-steps minus the reference's: the signature of sub-step
-oscillation, which sampling at the control steps alone would alias away), the share of muscle-runs
-that oscillate (extra variation > 0.01 + 5 % of the reference's), and
-stable = all finite, no muscle-run oscillating and max force error ≤ 5 %.
+Tested runs are float32 (the GPU precision) and use ``step(..., dt, n_sub)`` itself (through
+``muscle._step_trace``, which also returns F̃ at every sub-step). Reported per (dt, n_sub):
+
+* max |F − F_ref|/F_max over all worlds, muscles and control steps (%), per scenario;
+* the max error of the step-mean joint torque (N m);
+* the largest sub-step zig-zag of F̃, min(|ΔF̃_i|, |ΔF̃_i+1|) where the increment reverses sign (% F_max):
+  the amplitude of sub-step oscillation, which sampling at the control steps alone would alias away
+  (a smooth solution reverses only at turning points, where both increments are tiny);
+* the share of muscle-runs that oscillate (zig-zag > 0.1 % F_max), per scenario;
+* stable = all finite, no muscle-run oscillating, max force error ≤ 5 %.
 
 Run: ``python benchmarks/muscle_substep.py`` (CPU: ≈ 5 min per control step with the default 0.05 ms
 reference; ``--quick`` for a smaller grid, ``--dt 2.5`` for one control step, ``--ref 0.01`` for the
@@ -54,7 +57,7 @@ CONTROL_DT_MS = (0.5, 1.0, 1.25, 2.5)
 N_SUB = (1, 2, 4, 5, 8, 10, 20, 25, 40, 50, 100)
 REF_DT_SUB_MS = 0.05
 BLOCK_S = 0.01  # stimulation block length of the random scenarios
-TV_ABS, TV_REL = 0.01, 0.05  # a muscle-run oscillates if TV − TV_ref > TV_ABS + TV_REL·TV_ref (F_max)
+CHATTER = 0.1  # a muscle-run oscillates if F̃ zig-zags between sub-steps by more than this (% F_max)
 STABLE_ERR = 5.0  # allowed max force error (% F_max)
 SCENARIOS = ("static", "random", "brisk", "fast")
 
@@ -110,36 +113,31 @@ def simulate(
     n_steps: int,
     dtype: str,
 ) -> tuple[jax.Array, jax.Array, jax.Array]:
-    """F̃ at the end of every control step (n_steps, B, 2, 11), step-mean torque (n_steps, B, 2, 4),
-    and the total variation Σ|ΔF̃| over all sub-steps (B, 2, 11)."""
+    """F̃ at the end of every control step (n_steps, B, 2, 11), step-mean torque (n_steps, B, 2, 4), and
+    the largest sub-step zig-zag of F̃ (B, 2, 11): min(|ΔF̃_i|, |ΔF̃_i+1|) where ΔF̃ reverses sign."""
     dtype = jnp.dtype(dtype)
-    h = dt / n_sub
     n_blocks = blocks.shape[0]
 
     def control(carry, k):
-        state, tv, prev = carry
+        state, zig, prev, dprev = carry
         t = k * dt
-        phi = (c + a * jnp.sin(w * t + psi)).astype(dtype)
-        dphi = (a * w * jnp.cos(w * t + psi)).astype(dtype)
+        phi = c + a * jnp.sin(w * t + psi)
+        dphi = ((c + a * jnp.sin(w * (t + dt) + psi) - phi) / dt).astype(dtype)  # secant: continuous path
+        phi = phi.astype(dtype)
         blk = jnp.minimum(jnp.floor(t / BLOCK_S + 1e-9).astype(jnp.int32), n_blocks - 1)
-        stim = blocks[blk].astype(dtype)
-
-        def sub(carry2, i):
-            st, tv, prev, tsum = carry2
-            st, out = M.step(st, stim, phi + dphi * (i * h), dphi, h, 1)
-            return (st, tv + jnp.abs(out.F_norm - prev), out.F_norm, tsum + out.torque), None
-
-        tsum0 = jnp.zeros(phi.shape, dtype)
-        (state, tv, prev, tsum), _ = jax.lax.scan(
-            sub, (state, tv, prev, tsum0), jnp.arange(n_sub, dtype=dtype)
-        )
-        return (state, tv, prev), (prev.astype(jnp.float32), (tsum / n_sub).astype(jnp.float32))
+        state, out, trace = M._step_trace(state, blocks[blk].astype(dtype), phi, dphi, dt, n_sub)
+        seq = jnp.concatenate([prev[None], trace], axis=0)  # F̃ at consecutive sub-step starts
+        d = jnp.concatenate([dprev[None], jnp.diff(seq, axis=0)], axis=0)
+        z = jnp.where(d[1:] * d[:-1] < 0.0, jnp.minimum(jnp.abs(d[1:]), jnp.abs(d[:-1])), 0.0)
+        carry = (state, jnp.maximum(zig, z.max(axis=0)), trace[-1], d[-1])
+        return carry, (out.F_norm.astype(jnp.float32), out.torque.astype(jnp.float32))
 
     s0 = M.init_state(c + a * jnp.sin(psi))
     s0 = M.MuscleState(A=s0.A.astype(dtype), lce=s0.lce.astype(dtype))
     zero = jnp.zeros_like(s0.A)
-    (_, tv, _), (F, tau) = jax.lax.scan(control, (s0, zero, zero), jnp.arange(n_steps, dtype=jnp.float64))
-    return F, tau, tv
+    carry0 = (s0, zero, zero, zero)
+    (_, zig, _, _), (F, tau) = jax.lax.scan(control, carry0, jnp.arange(n_steps, dtype=jnp.float64))
+    return F, tau, zig
 
 
 def _clean(x: np.ndarray) -> np.ndarray:
@@ -147,15 +145,16 @@ def _clean(x: np.ndarray) -> np.ndarray:
 
 
 def _metrics(run: tuple[np.ndarray, ...], ref: tuple[np.ndarray, ...]) -> dict[str, float | bool | str]:
-    (F, tau, tv), (Fr, taur, tvr) = run, ref
+    (F, tau, zig), (Fr, taur, _) = run, ref
     err = np.abs(_clean(F) - Fr) * 100.0
     worst = np.unravel_index(np.argmax(err.max(axis=0)), err.shape[1:])
+    zig = _clean(zig) * 100.0
     return {
-        "finite": bool(np.isfinite(F).all() and np.isfinite(tau).all() and np.isfinite(tv).all()),
+        "finite": bool(np.isfinite(F).all() and np.isfinite(tau).all() and np.isfinite(zig).all()),
         "max": float(err.max()),
         "tau": float(np.abs(_clean(tau) - taur).max()),
-        "extra_tv": float((_clean(tv) - tvr).max()),
-        "osc": float(np.mean(_clean(tv) - tvr > TV_ABS + TV_REL * tvr) * 100.0),
+        "zig": float(zig.max()),
+        "osc": float(np.mean(zig > CHATTER) * 100.0),
         "worst": M.NAMES[worst[-1]],
     }
 
@@ -218,18 +217,18 @@ def main() -> None:
     )
     print(
         "| dt (ms) | n_sub | dt_sub (ms) | max force error (% F_max) | max torque error (N m) | "
-        "max extra TV (F_max) | oscillating muscle-runs (%) | worst muscle | stable |"
+        "max zig-zag (% F_max) | oscillating muscle-runs (%) | worst muscle | stable |"
     )
     print("|---|---|---|---|---|---|---|---|---|")
     for (dt_ms, n_sub), ms in sorted(results.items()):
         errs = " / ".join(f"{ms[n]['max']:.3g}" for n in SCENARIOS)
         osc = " / ".join(f"{ms[n]['osc']:.2g}" for n in SCENARIOS)
         tau = max(m["tau"] for m in ms.values())
-        extra = max(m["extra_tv"] for m in ms.values())
+        zig = max(m["zig"] for m in ms.values())
         worst = max(ms.values(), key=lambda m: m["max"])["worst"]
         stable = all(m["finite"] and m["osc"] == 0.0 and m["max"] <= STABLE_ERR for m in ms.values())
         print(
-            f"| {dt_ms:g} | {n_sub} | {dt_ms / n_sub:.4g} | {errs} | {tau:.3g} | {extra:.3g} | {osc} | "
+            f"| {dt_ms:g} | {n_sub} | {dt_ms / n_sub:.4g} | {errs} | {tau:.3g} | {zig:.3g} | {osc} | "
             f"{worst} | {'yes' if stable else 'no'} |"
         )
 

@@ -153,6 +153,8 @@ def config_from_params_meta(path: str | Path) -> Config | None:
     data = meta.get("config") if isinstance(meta, dict) else None
     if not isinstance(data, dict):
         return None
+    data = {k: dict(v) for k, v in data.items() if isinstance(v, dict)}
+    data.setdefault("controller", {})["init_params"] = "default"  # the start point plays no part in evaluation
     return from_dict(data, source=f"{path} (meta.config)")
 
 

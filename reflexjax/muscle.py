@@ -440,28 +440,42 @@ def _integrate(
     n_sub: int,
     geom: Callable[[Array], tuple[Array, Array | None]],
     unroll: int | bool,
-) -> tuple[MuscleState, _Eval, Array, Array]:
-    """n_sub explicit sub-steps; geom(t) gives (l_mtu, signed arms or None) at time t into the step."""
+) -> tuple[MuscleState, _Eval, Array, Array, Array]:
+    """n_sub explicit sub-steps; geom(t) gives (l_mtu, signed arms or None) at time t into the step.
+
+    Returns the new state, the force balance at its end, the clipped stimulation, the mean torque and
+    F̃ at the start of every sub-step (n_sub, ..., 2, 11) (dropped by jit when unused). The l_ce sum
+    over the sub-steps is Kahan-compensated: in float32 an increment h·v_ce below one ulp of l_ce
+    would otherwise be lost, which stalls slow drifts when h is small.
+    """
     if not isinstance(n_sub, int) or n_sub < 1:
         raise ValueError(f"n_sub must be a positive Python int, got {n_sub!r}")
     u = jnp.clip(jnp.asarray(stim, dtype=state.lce.dtype), 0.0, 1.0)
     h = jnp.asarray(dt, dtype=state.lce.dtype) / n_sub
 
-    def sub(carry: tuple[Array, Array, Array | None], i: Array) -> tuple[tuple[Array, Array, Any], None]:
-        A, lce, tsum = carry
+    def sub(
+        carry: tuple[Array, Array, Array, Any], i: Array
+    ) -> tuple[tuple[Array, Array, Array, Any], Array]:
+        A, lce, comp, tsum = carry
         lmtu, arms = geom(i * h)
         ev = _evaluate(A, lce, lmtu)
         if arms is not None:
             tsum = tsum + _torque_from_arms(ev.F, arms)
-        return (activation_update(A, u, h), _clip_lce(lce + h * ev.v_ce), tsum), None
+        y = h * ev.v_ce - comp
+        raw = lce + y
+        new = _clip_lce(raw)
+        comp = jnp.where(new == raw, (raw - lce) - y, 0.0)
+        return (activation_update(A, u, h), new, comp, tsum), ev.fse
 
     _, arms0 = geom(jnp.zeros((), h.dtype))
     tsum0 = None if arms0 is None else jnp.zeros(arms0.shape[:-2] + arms0.shape[-1:], h.dtype)
     steps = jnp.arange(n_sub, dtype=h.dtype)
-    (A, lce, tsum), _ = jax.lax.scan(sub, (state.A, state.lce, tsum0), steps, unroll=unroll)
+    carry0 = (state.A, state.lce, jnp.zeros_like(state.lce), tsum0)
+    (A, lce, comp, tsum), trace = jax.lax.scan(sub, carry0, steps, unroll=unroll)
+    lce = _clip_lce(lce - comp)  # fold the residual back in (sub-ulp, so usually a no-op)
     lmtu_end, _ = geom(h * n_sub)
     torque = jnp.zeros(A.shape[:-1] + (4,), h.dtype) if tsum is None else tsum / n_sub
-    return MuscleState(A=A, lce=lce), _evaluate(A, lce, lmtu_end), u, torque
+    return MuscleState(A=A, lce=lce), _evaluate(A, lce, lmtu_end), u, torque, trace
 
 
 def _out(state: MuscleState, ev: _Eval, u: Array, torque: Array) -> MuscleOut:
@@ -499,8 +513,18 @@ def step(
     """
     phi = jnp.asarray(phi, dtype=state.lce.dtype)
     dphi = jnp.asarray(dphi, dtype=state.lce.dtype)
-    new, ev, u, torque = _integrate(state, stim, dt, n_sub, lambda t: _geometry(phi + dphi * t), unroll)
+    new, ev, u, torque, _ = _integrate(state, stim, dt, n_sub, lambda t: _geometry(phi + dphi * t), unroll)
     return new, _out(new, ev, u, torque)
+
+
+def _step_trace(
+    state: MuscleState, stim: ArrayLike, phi: ArrayLike, dphi: ArrayLike, dt: ArrayLike, n_sub: int
+) -> tuple[MuscleState, MuscleOut, Array]:
+    """:func:`step` that also returns F̃ at the start of every sub-step (n_sub, ..., 2, 11) (benchmarks)."""
+    phi = jnp.asarray(phi, dtype=state.lce.dtype)
+    dphi = jnp.asarray(dphi, dtype=state.lce.dtype)
+    new, ev, u, torque, trace = _integrate(state, stim, dt, n_sub, lambda t: _geometry(phi + dphi * t), 1)
+    return new, _out(new, ev, u, torque), trace
 
 
 def step_lmtu(
@@ -518,7 +542,7 @@ def step_lmtu(
     """
     lmtu = jnp.asarray(lmtu, dtype=state.lce.dtype)
     dlmtu = jnp.asarray(dlmtu, dtype=state.lce.dtype)
-    new, ev, u, torque = _integrate(state, stim, dt, n_sub, lambda t: (lmtu + dlmtu * t, None), unroll)
+    new, ev, u, torque, _ = _integrate(state, stim, dt, n_sub, lambda t: (lmtu + dlmtu * t, None), unroll)
     return new, _out(new, ev, u, torque)
 
 

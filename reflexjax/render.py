@@ -101,7 +101,10 @@ def render_trace(body: Any, trace: Any, out_path: str | os.PathLike[str], fps: i
         raise RenderError("render: the trace has no finite qpos rows")
     rows = qpos[frame_indices(t, fps)]
     out = Path(out_path)
-    out.parent.mkdir(parents=True, exist_ok=True)
+    try:
+        out.parent.mkdir(parents=True, exist_ok=True)
+    except OSError as err:
+        raise UserError(f"{out.parent}: cannot create the output folder ({err.strerror or err})") from None
     tried: list[str] = []
     import mujoco
 
@@ -121,7 +124,7 @@ def render_trace(body: Any, trace: Any, out_path: str | os.PathLike[str], fps: i
                                   height=height, seconds=time.perf_counter() - t0)
             if _GL_OK in log:  # the context worked: a real rendering/encoding failure
                 raise RenderError(f"render with MUJOCO_GL={backend} failed: {_last_line(log)}")
-            tried.append(f"{backend} ({_last_line(log)})")
+            tried.append(f"{backend} ({_missing_library(backend) or _last_line(log)})")
     need = "; ".join(f"{b}: {GL_PACKAGES[b]}" for b in DEFAULT_BACKENDS)
     raise RenderUnavailable(
         f"no OpenGL backend for offscreen rendering; tried MUJOCO_GL = {', '.join(tried) or 'nothing'}. "
@@ -149,6 +152,14 @@ def _run_worker(backend: str, job_path: Path, timeout: float) -> tuple[int, str]
         return 124, f"timed out after {timeout:.0f} s"
     signal = f"\nkilled by signal {-p.returncode}" if p.returncode < 0 else ""
     return p.returncode, (p.stderr or "") + (p.stdout or "") + signal
+
+
+def _missing_library(backend: str) -> str | None:
+    """'libX not found' when the shared library a headless backend loads is absent, else None."""
+    import ctypes.util
+
+    lib = {"egl": "EGL", "osmesa": "OSMesa"}.get(backend)
+    return f"lib{lib}.so not found" if lib and ctypes.util.find_library(lib) is None else None
 
 
 def _last_line(log: str) -> str:
@@ -202,14 +213,13 @@ def _worker(job_path: str) -> int:
 def render_command(params: str, out: str, config: str | None, duration: float | None) -> int:
     """``reflexjax render PARAMS --out OUT``: simulate ``duration`` s and write the video.
 
-    ``out`` ending in ``.mp4`` is the file, otherwise a folder that receives ``walk.mp4``.
+    ``params`` is a parameter file or a run directory, with the config chosen as in
+    :func:`reflexjax.report.load_source`. ``out`` ending in ``.mp4`` is the file, otherwise a folder
+    that receives ``walk.mp4``.
     """
-    from reflexjax import params as prm
-    from reflexjax.config import Config, load_config
-    from reflexjax.report import run_trace
+    from reflexjax.report import load_source, run_trace
 
-    cfg = Config() if config is None else load_config(config)
-    raw = prm.load_json(params)
+    raw, cfg, _ = load_source(params, config)
     res = run_trace(cfg, raw, duration)
     path = Path(out) if str(out).lower().endswith(".mp4") else Path(out) / "walk.mp4"
     info = render_trace(res.rollout.body, res.trace, path)

@@ -101,7 +101,11 @@ class Cycle:
 
 
 def heel_strikes(t: np.ndarray, contact: np.ndarray, min_swing: float = MIN_SWING) -> np.ndarray:
-    """Row indices of heel strikes: rising edges of ``contact`` after at least ``min_swing`` s airborne."""
+    """Row indices of heel strikes: rising edges of ``contact`` after at least ``min_swing`` s airborne.
+
+    A leg must be seen lifting off first: a leg airborne in the first row gets its first heel strike
+    only after its next lift-off (the initial touch-down from the initial condition is no cycle start).
+    """
     t = np.asarray(t, float)
     c = np.asarray(contact) > 0.5
     out: list[int] = []
@@ -177,11 +181,11 @@ def normalise_cycle(t: np.ndarray, signals: Mapping[str, np.ndarray], cycles: Se
                 f"from {used[0].t0:.2f} s (start-up transient included)")
     else:
         partial = True
-        used = [Cycle(0, len(t) - 1, float(t[0]), float(t[-1]))] if len(t) > 1 else []
-        note = (f"no complete gait cycle in the {t[-1] - t[0] if len(t) > 1 else 0:.2f} s record: the whole "
-                "record is stretched onto 0–100 % (not a gait cycle)")
-    if not used:
-        raise UserError("report: the trace has fewer than two rows; simulate longer")
+        if len(t) < 2:
+            raise UserError("report: the trace has fewer than two rows; simulate longer")
+        used = [Cycle(0, len(t) - 1, float(t[0]), float(t[-1]))]
+        note = (f"no complete gait cycle in the {t[-1] - t[0]:.2f} s record: the whole record is stretched "
+                "onto 0–100 % (not a gait cycle)")
     mean: dict[str, np.ndarray] = {}
     sd: dict[str, np.ndarray] = {}
     for key, x in signals.items():
@@ -314,6 +318,7 @@ def record_every(dt: float) -> int:
 
 
 def check_duration(duration: float | None, default: float) -> float:
+    """``duration`` (or ``default`` when None) after checking it is a sane simulated time."""
     d = default if duration is None else float(duration)
     if not (math.isfinite(d) and 0 < d <= 3600):
         raise UserError(f"--duration must be in (0, 3600] s, got {duration}")
@@ -335,7 +340,7 @@ def run_trace(cfg: Any, raw: np.ndarray, duration: float | None = None, status: 
         raise UserError(f"--duration {dur:g} s is too short for a trace (need >= {2 * every * ro.dt:g} s)")
     x = jnp.asarray(raw, jnp.float32)
     t0 = time.perf_counter()
-    with status.stage(f"compiling the {dur:g} s rollout (one XLA program; cached after the first time)"):
+    with status.stage(f"compiling the {dur:g} s rollout (one XLA program)"):
         fn = compiled_trace_fn(ro, every, tuple(x.shape))
     t1 = time.perf_counter()
     with status.stage(f"simulating {dur:g} s ({ro.n_steps} steps of {ro.dt * 1e3:g} ms)"):
@@ -491,11 +496,11 @@ def write_report(out: str | Path, run: TraceRun, v_tgt: float, leg: int = 0,
     """Write the four figures, ``summary.md`` and ``cycle.csv`` of a traced rollout into ``out``."""
     from reflexjax.optimize import summary_dict
 
-    out = Path(out)
-    out.mkdir(parents=True, exist_ok=True)
+    out = _make_dir(out)
     tr = run.trace
     mass = float(run.rollout.mass)
-    cycles = gait_cycles(tr, leg)
+    min_swing = float(run.rollout.cfg.min_swing)
+    cycles = gait_cycles(tr, leg, min_swing)
     avg = normalise_cycle(tr.t, cycle_signals(tr, mass, leg), cycles, t_from=t_from, last=last)
     r = reference_r(avg)
     who = LEG_NAMES[leg]
@@ -508,6 +513,15 @@ def write_report(out: str | Path, run: TraceRun, v_tgt: float, leg: int = 0,
     _write_markdown(out / "summary.md", run, avg, r, ev, leg, dict(meta or {}))
     files = [out / f for f in (*FIGURES, "summary.md", "cycle.csv")]
     return Report(out=out, files=files, average=avg, r=r, evaluation=ev)
+
+
+def _make_dir(path: str | Path) -> Path:
+    p = Path(path)
+    try:
+        p.mkdir(parents=True, exist_ok=True)
+    except OSError as err:
+        raise UserError(f"{p}: cannot create the output folder ({err.strerror or err})") from None
+    return p
 
 
 def _write_csv(path: Path, avg: CycleAverage) -> None:
@@ -529,7 +543,7 @@ def _write_markdown(path: Path, run: TraceRun, avg: CycleAverage, r: Mapping[str
                     ev: Mapping[str, Any], leg: int, meta: Mapping[str, Any]) -> None:
     tr = run.trace
     t = np.asarray(tr.t)
-    hs = heel_strikes(t, np.asarray(tr.contact)[:, leg])
+    hs = heel_strikes(t, np.asarray(tr.contact)[:, leg], float(run.rollout.cfg.min_swing))
     lines = ["# reflexjax gait report", ""]
     for k, v in meta.items():
         lines.append(f"* **{k}**: {v}")
@@ -563,26 +577,44 @@ def _write_markdown(path: Path, run: TraceRun, avg: CycleAverage, r: Mapping[str
 # --- loading a source ---------------------------------------------------------------------------------------
 
 
-def _config_from_json(path: Path) -> Any:
-    """The config an optimisation run saved (``config.json``); its init_params is irrelevant here."""
+def _config_from_data(data: Any, source: str) -> Any:
+    """A config recorded as plain data by an optimisation run; its init_params is irrelevant here
+    (the parameters come from the run), so a relative init_params path cannot fail validation."""
     from reflexjax.config import from_dict
 
+    if not isinstance(data, dict):
+        raise UserError(f"{source}: expected an object of config sections")
+    data = dict(data)
+    if isinstance(data.get("controller"), dict):
+        data["controller"] = {**data["controller"], "init_params": "default"}
+    return from_dict(data, source=source)
+
+
+def _config_from_json(path: Path) -> Any:
+    """The config a run directory recorded in ``config.json``."""
     try:
         data = json.loads(path.read_text())
     except (OSError, json.JSONDecodeError) as err:
         raise UserError(f"{path}: cannot read the run's config ({err})") from None
-    if not isinstance(data, dict):
-        raise UserError(f"{path}: expected a JSON object of config sections")
-    if isinstance(data.get("controller"), dict):
-        data["controller"]["init_params"] = "default"
-    return from_dict(data, source=str(path))
+    return _config_from_data(data, str(path))
+
+
+def _config_from_meta(params: Path) -> Any | None:
+    """The config ``optimize`` recorded in a parameter file's ``meta.config``, if any."""
+    try:
+        meta = json.loads(params.read_text()).get("meta", {})
+    except (OSError, ValueError, AttributeError):
+        return None
+    data = meta.get("config") if isinstance(meta, dict) else None
+    return _config_from_data(data, f"{params} (meta.config)") if isinstance(data, dict) else None
 
 
 def load_source(source: str | Path, config: str | None) -> tuple[np.ndarray, Any, Path]:
     """Parameters, config and parameter-file path of a run directory or a parameter JSON file.
 
-    A run directory holds ``best_params.json`` and maybe ``config.json``; ``config`` (a TOML file)
-    overrides the run's config; a parameter file without ``config`` uses the default ``Config()``.
+    A run directory holds ``best_params.json`` and maybe ``config.json``. The config is ``config`` (a
+    TOML file) if given, else the run's ``config.json``, else the parameter file's ``meta.config``
+    (written by ``reflexjax optimize``), else the default ``Config()``.
     """
     from reflexjax import params as prm
     from reflexjax.config import Config, load_config
@@ -592,18 +624,18 @@ def load_source(source: str | Path, config: str | None) -> tuple[np.ndarray, Any
         params = p / "best_params.json"
         if not params.is_file():
             raise UserError(f"{p}: run directory without best_params.json")
-        if config is not None:
-            cfg = load_config(config)
-        elif (p / "config.json").is_file():
-            cfg = _config_from_json(p / "config.json")
-        else:
-            cfg = Config()
     elif p.is_file():
         params = p
-        cfg = Config() if config is None else load_config(config)
     else:
         raise UserError(f"{p}: no such run directory or parameter file")
-    return prm.load_json(params), cfg, params
+    raw = prm.load_json(params)
+    if config is not None:
+        cfg = load_config(config)
+    elif p.is_dir() and (p / "config.json").is_file():
+        cfg = _config_from_json(p / "config.json")
+    else:
+        cfg = _config_from_meta(params) or Config()
+    return raw, cfg, params
 
 
 def report_command(source: str, out: str, config: str | None, duration: float | None) -> int:
@@ -677,8 +709,8 @@ PUBLIC_LABEL = "public starting vector param_02cm (reflexjax/data/param_02cm.jso
 
 
 def demo_params() -> tuple[np.ndarray, Any, str, bool]:
-    """(raw, config, label, shipped): the shipped gait with its run's config if present, else the public
-    starting vector with the default config."""
+    """(raw, config, label, shipped): the shipped gait with its run's config (``experiments/walk_1p2.toml``
+    if the run recorded none) if present, else the public starting vector with the default config."""
     from reflexjax import params as prm
     from reflexjax.config import Config, load_config
 
@@ -686,7 +718,7 @@ def demo_params() -> tuple[np.ndarray, Any, str, bool]:
     gait = root / SHIPPED_GAIT
     if gait.is_file():
         raw, cfg, _ = load_source(gait.parent, None)
-        if not (gait.parent / "config.json").is_file() and (root / SHIPPED_CONFIG).is_file():
+        if cfg.source == Config().source and (root / SHIPPED_CONFIG).is_file():  # the run recorded none
             cfg = load_config(root / SHIPPED_CONFIG)
         return raw, cfg, str(gait), True
     return prm.default_raw(), Config(), PUBLIC_LABEL, False
@@ -697,8 +729,7 @@ def demo_command(out: str, duration: float) -> int:
     from reflexjax.optimize import device_name, summary_dict
     from reflexjax.render import RenderUnavailable, render_trace
 
-    out_dir = Path(out)
-    out_dir.mkdir(parents=True, exist_ok=True)
+    out_dir = _make_dir(out)
     raw, cfg, label, shipped = demo_params()
     if shipped:
         print(f"demo: shipped gait {label}", file=sys.stderr)
@@ -708,7 +739,8 @@ def demo_command(out: str, duration: float) -> int:
     run = run_trace(cfg, raw, duration)
     summary: dict[str, Any] = {
         **summary_dict(run.summary, cfg.evaluation.v_tgt),
-        "metabolic_model": cfg.evaluation.metabolic, "params": label, "config": cfg.source,
+        "metabolic_model": cfg.evaluation.metabolic, "params": label, "shipped_gait": shipped,
+        "config": cfg.source,
         "simulated_s": run.rollout.cfg.duration, "device": device_name(),
         "wall_time_s": {"compile": run.compile_s, "simulate": run.run_s},
     }

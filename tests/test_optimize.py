@@ -44,7 +44,8 @@ def test_smoke_outputs(smoke_runs):
                 "wall_time_s", "device", "metabolic_model"):
         assert key in summ
     assert summ["generations"] == 2 and summ["metabolic_model"] == "umberger2003"
-    assert full["cost"] == pytest.approx(min(r["best"] for r in log), rel=1e-5) or full["cost"] <= log[-1]["best"] + 1e-3
+    assert summ["best_cost_during_run"] == pytest.approx(min(r["best"] for r in log), rel=1e-6)
+    assert full["cost"] == pytest.approx(summ["best_cost_during_run"], rel=1e-3)  # re-evaluated best
 
 
 def test_resume_reproduces_uninterrupted_run(smoke_runs):

@@ -100,11 +100,19 @@ def test_reference_curves():
     assert np.isnan(report.pearson(knee, np.zeros_like(knee)))
 
 
-def test_report_source_errors(tmp_path: Path):
+def test_load_source(tmp_path: Path, smoke_cfg):
     with pytest.raises(UserError, match="no such run directory"):
         report.load_source(tmp_path / "missing", None)
     with pytest.raises(UserError, match="best_params.json"):
         report.load_source(tmp_path, None)
+    recorded = smoke_cfg.to_dict()
+    recorded["controller"]["init_params"] = "relative/seed.json"  # irrelevant for a report: ignored
+    prm.save_json(tmp_path / "best_params.json", prm.default_raw(), meta={"config": recorded})
+    raw, cfg, path = report.load_source(tmp_path, None)
+    assert raw.shape == (82,) and path == tmp_path / "best_params.json"
+    assert "meta.config" in cfg.source and cfg.optimizer.population == smoke_cfg.optimizer.population
+    (tmp_path / "config.json").write_text(json.dumps(recorded))
+    assert report.load_source(tmp_path, None)[1].source == str(tmp_path / "config.json")
 
 
 def test_render_mp4(traced, tmp_path: Path):
