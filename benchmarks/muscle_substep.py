@@ -23,8 +23,9 @@ Tested runs are float32 (the GPU precision) and use ``step(..., dt, n_sub)`` its
 * the largest sub-step zig-zag of F̃, min(|ΔF̃_i|, |ΔF̃_i+1|) where the increment reverses sign (% F_max):
   the amplitude of sub-step oscillation, which sampling at the control steps alone would alias away
   (a smooth solution reverses only at turning points, where both increments are tiny);
-* the share of muscle-runs that oscillate (zig-zag > 0.1 % F_max), per scenario;
-* stable = all finite, no muscle-run oscillating, max force error ≤ 5 %.
+* the share of muscle-runs that chatter (zig-zag > 0.1 % F_max) and that oscillate (> 1 % F_max), per
+  scenario;
+* smooth = no muscle-run chatters; stable = all finite, none oscillates and max force error ≤ 5 %.
 
 Run: ``python benchmarks/muscle_substep.py`` (CPU: ≈ 5 min per control step with the default 0.05 ms
 reference; ``--quick`` for a smaller grid, ``--dt 2.5`` for one control step, ``--ref 0.01`` for the
@@ -57,7 +58,8 @@ CONTROL_DT_MS = (0.5, 1.0, 1.25, 2.5)
 N_SUB = (1, 2, 4, 5, 8, 10, 20, 25, 40, 50, 100)
 REF_DT_SUB_MS = 0.05
 BLOCK_S = 0.01  # stimulation block length of the random scenarios
-CHATTER = 0.1  # a muscle-run oscillates if F̃ zig-zags between sub-steps by more than this (% F_max)
+CHATTER = 0.1  # a muscle-run chatters if F̃ zig-zags between sub-steps by more than this (% F_max)
+OSCILLATION = 1.0  # ... and oscillates if by more than this (% F_max)
 STABLE_ERR = 5.0  # allowed max force error (% F_max)
 SCENARIOS = ("static", "random", "brisk", "fast")
 
@@ -154,7 +156,8 @@ def _metrics(run: tuple[np.ndarray, ...], ref: tuple[np.ndarray, ...]) -> dict[s
         "max": float(err.max()),
         "tau": float(np.abs(_clean(tau) - taur).max()),
         "zig": float(zig.max()),
-        "osc": float(np.mean(zig > CHATTER) * 100.0),
+        "chatter": float(np.mean(zig > CHATTER) * 100.0),
+        "osc": float(np.mean(zig > OSCILLATION) * 100.0),
         "worst": M.NAMES[worst[-1]],
     }
 
@@ -206,30 +209,36 @@ def main() -> None:
             ref = tuple(np.asarray(x) for x in ref)
             for n_sub in [n for n in N_SUB if n < n_ref] + [n_ref]:  # n_ref in float32: round-off floor
                 run = simulate(*arrays, dt=dt, n_sub=n_sub, n_steps=n_steps, dtype="float32")
-                results.setdefault((dt_ms, n_sub), {})[name] = _metrics(
-                    tuple(np.asarray(x) for x in run), ref
-                )
+                results.setdefault((dt_ms, n_sub), {})[name] = _metrics(tuple(np.asarray(x) for x in run), ref)
         print(f"# dt = {dt_ms} ms done after {time.time() - t0:.0f} s", flush=True)
+        print_table({k: v for k, v in results.items() if k[0] == dt_ms}, args.ref)
 
+
+def print_table(results: dict[tuple[float, int], dict[str, dict]], ref_ms: float) -> None:
+    """Markdown table of the study (one row per (dt, n_sub))."""
     print(
-        f"\nreference: float64, dt_sub = {args.ref} ms; tested: float32; columns per scenario are "
+        f"\nreference: float64, dt_sub = {ref_ms} ms; tested: float32; per-scenario columns are "
         f"{' / '.join(SCENARIOS)}\n"
     )
     print(
         "| dt (ms) | n_sub | dt_sub (ms) | max force error (% F_max) | max torque error (N m) | "
-        "max zig-zag (% F_max) | oscillating muscle-runs (%) | worst muscle | stable |"
+        "max zig-zag (% F_max) | runs > 0.1 % zig-zag (%) | runs > 1 % zig-zag (%) | worst muscle | "
+        "smooth | stable |"
     )
-    print("|---|---|---|---|---|---|---|---|---|")
+    print("|---|---|---|---|---|---|---|---|---|---|---|")
     for (dt_ms, n_sub), ms in sorted(results.items()):
         errs = " / ".join(f"{ms[n]['max']:.3g}" for n in SCENARIOS)
+        chat = " / ".join(f"{ms[n]['chatter']:.2g}" for n in SCENARIOS)
         osc = " / ".join(f"{ms[n]['osc']:.2g}" for n in SCENARIOS)
         tau = max(m["tau"] for m in ms.values())
         zig = max(m["zig"] for m in ms.values())
         worst = max(ms.values(), key=lambda m: m["max"])["worst"]
         stable = all(m["finite"] and m["osc"] == 0.0 and m["max"] <= STABLE_ERR for m in ms.values())
+        smooth = stable and all(m["chatter"] == 0.0 for m in ms.values())
         print(
-            f"| {dt_ms:g} | {n_sub} | {dt_ms / n_sub:.4g} | {errs} | {tau:.3g} | {zig:.3g} | {osc} | "
-            f"{worst} | {'yes' if stable else 'no'} |"
+            f"| {dt_ms:g} | {n_sub} | {dt_ms / n_sub:.4g} | {errs} | {tau:.3g} | {zig:.3g} | {chat} | {osc} | "
+            f"{worst} | {'yes' if smooth else 'no'} | {'yes' if stable else 'no'} |",
+            flush=True,
         )
 
 

@@ -303,7 +303,7 @@ def summary_dict(s: Summary, v_tgt: float) -> dict[str, Any]:
     cost = float(cost_eqn1(jax.tree.map(jnp.asarray, s), v_tgt))
     f = lambda x: float(np.asarray(x))
     return {
-        "fell": bool(s.fell), "fall_time_s": f(s.fall_time) if bool(s.fell) else None,
+        "fell": bool(s.fell), "diverged": bool(s.diverged), "fall_time_s": f(s.fall_time) if bool(s.fell) else None,
         "distance_m": f(s.distance), "duration_s": f(s.duration), "steady": bool(s.steady),
         "steps": int(s.steps), "speed_mps": f(s.speed), "v_avg_mps": [f(v) for v in np.asarray(s.v_avg)],
         "cost_of_transport": f(s.cost_of_transport), "cot_total": f(s.cot_total), "energy_J": f(s.energy),

@@ -28,6 +28,7 @@ from reflexjax.metabolic import MODELS as METABOLIC_MODELS
 from reflexjax.sensors import Sensors, filter_load, heading_axes, read_sensors
 
 N_RING = 7  # touch-downs kept: six steps need seven touch-downs
+MAX_SPEED = 8.0  # m/s: a trunk faster than this means the simulation diverged
 
 
 @dataclasses.dataclass(frozen=True)
@@ -54,6 +55,7 @@ class Metrics:
     """Per-world accumulators (spec §7)."""
 
     alive: jax.Array  # bool
+    diverged: jax.Array  # bool: the state became non-finite or non-physical (counts as a fall, distance 0)
     fall_step: jax.Array  # int32, step index of the fall (−1 if none)
     steps: jax.Array  # int32, steps simulated while alive
     xy0: jax.Array  # (2,) whole-body CoM at the start
@@ -91,6 +93,7 @@ class Summary:
     """What one evaluation produced (per world)."""
 
     fell: jax.Array
+    diverged: jax.Array
     fall_time: jax.Array  # s (duration if not fallen)
     duration: jax.Array  # s simulated while alive
     distance: jax.Array  # forward displacement of the whole-body CoM (m)
@@ -201,7 +204,8 @@ class Rollout:
         eff_init = jnp.clip(eff_init, 0.01, 1.0)
         xy = s.body_com[:2]
         met = Metrics(
-            alive=jnp.array(True), fall_step=jnp.array(-1, jnp.int32), steps=jnp.array(0, jnp.int32),
+            alive=jnp.array(True), diverged=jnp.array(False), fall_step=jnp.array(-1, jnp.int32),
+            steps=jnp.array(0, jnp.int32),
             xy0=xy, xy=xy, energy=jnp.array(0.0), prev_contact=s.contact,
             air_time=jnp.where(s.contact > 0, 0.0, 1.0), n_td=jnp.array(0, jnp.int32),
             last_lm=jnp.zeros((10, 3)), steady_count=jnp.array(0, jnp.int32),
@@ -259,8 +263,12 @@ class Rollout:
         new_ok = (jnp.all(jnp.isfinite(d.qpos)) & jnp.all(jnp.isfinite(d.qvel))
                   & jnp.all(jnp.isfinite(mstate.lce)) & jnp.all(jnp.isfinite(mstate.A)))
         upright = (s.trunk_com[2] > cfg.fall_height) & jnp.all(s.landmarks[:, :2, 2] > 0.0)
-        alive_next = st.metrics.alive & new_ok & upright & s.finite
-        met = met.replace(alive=alive_next,
+        # a non-finite state, or one no walker can reach (trunk faster than MAX_SPEED, or far above the
+        # ground), is a diverged simulation: it ends like a fall but earns no distance
+        physical = (jnp.linalg.norm(s.trunk_vel) < MAX_SPEED) & (s.trunk_com[2] < 3.0)
+        ok = new_ok & s.finite & physical
+        alive_next = st.metrics.alive & ok & upright
+        met = met.replace(alive=alive_next, diverged=st.metrics.diverged | (st.metrics.alive & ~ok),
                           fall_step=jnp.where(st.metrics.alive & ~alive_next, st.t, st.metrics.fall_step))
         new = RolloutState(data=d, muscle=mstate, mus_sig=mus_sig, spinal=spinal, aff=aff_line, eff=eff_line,
                            load_f=load_f, t=st.t + 1, metrics=met)
@@ -307,7 +315,7 @@ class Rollout:
         cfg, dt = self.cfg, self.dt
         fell = ~m.alive
         duration = m.steps.astype(jnp.float32) * dt
-        distance = m.xy[0] - m.xy0[0]
+        distance = jnp.where(m.diverged, 0.0, m.xy[0] - m.xy0[0])
         last = jnp.mod(m.n_td - 1, N_RING)
         first = jnp.mod(m.n_td - 1 - cfg.steady_steps, N_RING)
         dT = m.td_t[last] - m.td_t[first]
@@ -321,7 +329,8 @@ class Rollout:
         cot_total = m.energy / (self.mass * jnp.maximum(jnp.abs(distance), 1e-3))
         speed = jnp.where(steady, jnp.linalg.norm(v_avg), distance / jnp.maximum(duration, dt))
         return Summary(
-            fell=fell, fall_time=jnp.where(fell, duration, cfg.duration), duration=duration, distance=distance,
+            fell=fell, diverged=m.diverged, fall_time=jnp.where(fell, duration, cfg.duration), duration=duration,
+            distance=distance,
             steady=steady, steps=m.n_td, v_avg=v_avg, speed=speed,
             cost_of_transport=jnp.where(steady, cot_steady, cot_total), cot_total=cot_total, energy=m.energy,
             d_steady=jnp.mean(m.dist_ring),

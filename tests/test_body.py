@@ -189,3 +189,34 @@ def test_standing_sensors(body3d):
     np.testing.assert_allclose(np.asarray(s.load), 0.5, atol=0.02)
     np.testing.assert_array_equal(np.asarray(s.contact), [1.0, 1.0])
     assert abs(float(s.theta)) < 0.01 and abs(float(s.theta_roll)) < 0.01
+
+
+def test_constant_stimulation_one_second_no_nan(body3d):
+    """Driven by constant stimulations (0.01, 0.3, 1.0) the body stands or falls for 1 s without NaN."""
+    from reflexjax import muscle as mus
+
+    mx = body3d.mjx_model
+    dt = float(body3d.mj_model.opt.timestep)
+    q0 = jnp.asarray(body3d.mj_model.qpos0, jnp.float32)
+
+    def world(u):
+        d = mjx.make_data(mx).replace(qpos=q0)
+        phi, _ = joint_angles(body3d, d.qpos, d.qvel)
+        ms = mus.init_state(phi)
+
+        def step(carry, _):
+            d, ms = carry
+            phi, dphi = joint_angles(body3d, d.qpos, d.qvel)
+            ms, out = mus.step(ms, jnp.full((2, 11), u), phi, dphi, dt, 1)
+            tau = out.torque + soft_limit_torque(phi, dphi)
+            d = mjx.step(mx, d.replace(qfrc_applied=generalized_force(body3d, tau)))
+            return (d, ms), d.xipos[body3d.trunk_id, 2]
+
+        (d, ms), z = jax.lax.scan(step, (d, ms), None, length=int(round(1.0 / dt)))
+        return d.qpos, ms.A, ms.lce, z
+
+    qpos, A, lce, z = jax.jit(jax.vmap(world))(jnp.asarray([0.01, 0.3, 1.0]))
+    for x in (qpos, A, lce, z):
+        assert np.all(np.isfinite(np.asarray(x)))
+    np.testing.assert_allclose(np.asarray(A)[:, 0, 0], [0.01, 0.3, 1.0], rtol=1e-3)  # A → u after 1 s
+    assert np.all(np.asarray(z) > -0.5)  # nothing tunnels through the floor

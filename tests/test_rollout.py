@@ -39,7 +39,8 @@ def test_short_rollout_finite(batch_result):
 
 def test_nan_world_falls_and_poisons_nothing(batch_result):
     ro, pop, s, s_clean = batch_result
-    assert s.fell[3] and s.duration[3] < 0.01
+    assert s.fell[3] and s.diverged[3] and s.duration[3] < 0.01 and s.distance[3] == 0.0
+    assert not s.diverged[:3].any()
     for name in ("distance", "energy", "speed", "cost_of_transport", "fell", "steps"):
         np.testing.assert_array_equal(getattr(s, name)[:3], getattr(s_clean, name)[:3], err_msg=name)
     cost = np.asarray(cost_eqn1(jax.tree.map(jnp.asarray, s), 1.2))
@@ -48,7 +49,7 @@ def test_nan_world_falls_and_poisons_nothing(batch_result):
 
 
 def _summary(**kw) -> Summary:
-    base = dict(fell=False, fall_time=20.0, duration=20.0, distance=24.0, steady=True, steps=30,
+    base = dict(fell=False, diverged=False, fall_time=20.0, duration=20.0, distance=24.0, steady=True, steps=30,
                 v_avg=np.array([1.2, 0.0]), speed=1.2, cost_of_transport=5.0, cot_total=5.0, energy=1.0,
                 d_steady=0.05, steps_executed=1)
     base.update(kw)
