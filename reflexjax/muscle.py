@@ -13,13 +13,16 @@ f_se = (A f_l + f_pe) f_v − f_be. Geometry (spec §2.3, Table 4): constant or 
 Choices the spec leaves open (also listed in docs/muscle.md):
 
 * Activation is integrated exactly for a stimulation held constant over a sub-step,
-  A ← A + (S − A)(1 − e^{−h/τ}); the CE length by explicit Euler, l_ce ← l_ce + h v_ce.
+  A ← A + (S − A)(1 − e^{−h/τ}); the CE length by explicit Euler, l_ce ← l_ce + h v_ce, with the
+  increments of one step Kahan-summed (float32 would otherwise drop increments below one ulp).
 * The force-balance denominator is guarded as max(A f_l + f_pe, ε) with ε = 1e-8 (spec §11 item 9).
 * l_ce is clipped to [0.1, 3]·l_opt after every sub-step (physiological l̃ stays within ≈ 0.3–1.5
   inside the soft joint limits), so a drifting or overshooting state can never leave the domain where
-  all force laws are finite. Stimulation is clipped to [0, 1].
+  all force laws are finite; :func:`init_state` clips to [1 − w, 3]·l_opt. Stimulation is clipped to [0, 1].
 * :func:`step` evaluates forces at the start of each sub-step (left Riemann sum for the mean torque)
   and reports :class:`MuscleOut` for the state and joint angles at the *end* of the step.
+* Explicit Euler needs small sub-steps (≈ 0.1 ms for walking, ≤ 0.025 ms for 20 rad/s eccentric
+  stretch): see the stiffness analysis and the measured table in docs/muscle.md.
 """
 
 from __future__ import annotations
@@ -173,9 +176,7 @@ def _const(m: int, j: int, r0: float, phi0: float, rho: float, sigma: int) -> At
 def _cos(
     m: int, j: int, rmax: float, rmin: float, pmax: float, pmin: float, phi0: float, rho: float, sigma: int
 ) -> Attachment:
-    return Attachment(
-        m, j, phi0, rho, sigma, r_max_cm=rmax, r_min_cm=rmin, phi_max_deg=pmax, phi_min_deg=pmin
-    )
+    return Attachment(m, j, phi0, rho, sigma, r_max_cm=rmax, r_min_cm=rmin, phi_max_deg=pmax, phi_min_deg=pmin)
 
 
 #: The 14 columns of spec Table 4, in the printed order.
@@ -198,9 +199,9 @@ ATTACHMENTS: tuple[Attachment, ...] = (
 
 
 #: (11, 4) mask: muscle m spans joint j.
-SPANS: np.ndarray = np.zeros((11, 4), dtype=bool)
-for _a in ATTACHMENTS:
-    SPANS[_a.muscle, _a.joint] = True
+SPANS: np.ndarray = np.array(
+    [[any(a.muscle == m and a.joint == j for a in ATTACHMENTS) for j in range(4)] for m in range(11)]
+)
 
 
 def _slot_tables(slot: int) -> dict[str, np.ndarray]:
@@ -210,10 +211,7 @@ def _slot_tables(slot: int) -> dict[str, np.ndarray]:
     instead of one per (muscle, joint) pair; absent slots have ``has`` = False and neutral values.
     """
     rows = [[a for a in ATTACHMENTS if a.muscle == m] for m in range(11)]
-    t = {
-        k: np.zeros(11)
-        for k in ("coef_var", "coef_const", "phi0", "rmax", "r0", "k", "phimax", "sin0", "sigma")
-    }
+    t = {k: np.zeros(11) for k in ("coef_var", "coef_const", "phi0", "rmax", "r0", "k", "phimax", "sin0", "sigma")}
     t["joint"] = np.zeros(11, dtype=np.int32)
     t["has"] = np.zeros(11, dtype=bool)
     t["var"] = np.zeros(11, dtype=bool)
@@ -453,9 +451,7 @@ def _integrate(
     u = jnp.clip(jnp.asarray(stim, dtype=state.lce.dtype), 0.0, 1.0)
     h = jnp.asarray(dt, dtype=state.lce.dtype) / n_sub
 
-    def sub(
-        carry: tuple[Array, Array, Array, Any], i: Array
-    ) -> tuple[tuple[Array, Array, Array, Any], Array]:
+    def sub(carry: tuple[Array, Array, Array, Any], i: Array) -> tuple[tuple[Array, Array, Array, Any], Array]:
         A, lce, comp, tsum = carry
         lmtu, arms = geom(i * h)
         ev = _evaluate(A, lce, lmtu)

@@ -232,6 +232,9 @@ class Optimizer:
 
     def _stats(self, gen_no, host, state, pop, fit, summ: Summary, wall) -> GenStats:
         i = int(np.argmin(fit))
+        order = np.argsort(fit)[:3]
+        host["top_params"] = np.asarray(pop)[order].tolist()
+        host["mean"] = np.asarray(state.mean).tolist()
         if fit[i] < host["best_cost"]:
             host["best_cost"] = float(fit[i])
             host["best_params"] = np.asarray(pop[i]).tolist()
@@ -268,11 +271,34 @@ class Optimizer:
         host["stagnant"] = 0
         host["_reset"] = True
 
+    def select_final(self, host: dict[str, Any]) -> tuple[np.ndarray, Summary, str, list[dict[str, Any]]]:
+        """Re-evaluate the candidates one world at a time — exactly as ``reflexjax evaluate`` will — and
+        keep the lowest cost. Candidates: best so far, the distribution mean, the last generation's best.
+
+        A gait on the edge of the six-steady-steps test can pass inside a batch and fail alone (float
+        rounding differs with the batch shape and the dynamics are chaotic); selecting by the single-world
+        evaluation makes the shipped numbers reproducible by the user's own command.
+        """
+        fn = self.rollout.make_batch_fn()
+        cands = [("best_so_far", host["best_params"]), ("mean", host.get("mean"))]
+        cands += [(f"last_generation_{i}", p) for i, p in enumerate(host.get("top_params", []))]
+        rows, best = [], None
+        for name, p in cands:
+            if p is None:
+                continue
+            raw = np.asarray(p, np.float32)
+            s = evaluate_raw(self.rollout, raw, fn)
+            c = float(cost_eqn1(jax.tree.map(jnp.asarray, s), self.v_tgt))
+            rows.append({"candidate": name, "cost": c, "steady": bool(s.steady), "fell": bool(s.fell)})
+            if best is None or c < best[0]:
+                best = (c, raw, s, name)
+        return best[1], best[2], best[3], rows
+
     def finish(self, host: dict[str, Any]) -> dict[str, Any]:
-        best = np.asarray(host["best_params"], np.float32)
-        s = evaluate_raw(self.rollout, best)
+        best, s, chosen, rows = self.select_final(host)
         meta = {"source": "reflexjax optimize", "config_file": self.cfg.source, "generations": host["generation"],
-                "cost": host["best_cost"], "config": self.cfg.to_dict()}
+                "cost": float(cost_eqn1(jax.tree.map(jnp.asarray, s), self.v_tgt)), "candidate": chosen,
+                "config": self.cfg.to_dict()}
         prm.save_json(self.out / "best_params.json", best, meta=meta)
         summary = {
             **summary_dict(s, self.v_tgt),
@@ -280,7 +306,7 @@ class Optimizer:
             "generations": host["generation"], "population": self.cfg.optimizer.population,
             "strategy": self.cfg.optimizer.strategy, "restarts": host["restart"],
             "wall_time_s": host["wall_s"], "device": device_name(), "config": self.cfg.source,
-            "best_cost_during_run": host["best_cost"],
+            "best_cost_during_run": host["best_cost"], "selected_candidate": chosen, "candidates": rows,
         }
         (self.out / "summary.json").write_text(json.dumps(summary, indent=2))
         return summary

@@ -360,12 +360,12 @@ def test_no_nan_over_grid_of_states_angles_and_stimulations() -> None:
 def test_isometric_force_builds_up_and_settles_without_oscillation() -> None:
     """At the recommended sub-step, full stimulation at standing: monotone rise, then a steady force."""
     s0 = M.init_state(STAND)
-    _, out = rollout(s0, jnp.ones((2, 11)), STAND, ZERO_DPHI, n_steps=400, dt=1e-3, n_sub=10)
-    F = np.asarray(out.F_norm)  # (400, 2, 11)
+    _, out = rollout(s0, jnp.ones((2, 11)), STAND, ZERO_DPHI, n_steps=1000, dt=1e-3, n_sub=10)
+    F = np.asarray(out.F_norm)  # (1000, 2, 11); SOL (slow, long tendon) settles with τ ≈ 0.1 s
     assert np.all(np.isfinite(F))
     np.testing.assert_allclose(F[-1], F[-2], atol=1e-4)  # settled
     assert np.all(np.diff(F[:40], axis=0) >= -1e-4)  # rise without overshoot chatter
-    np.testing.assert_allclose(np.asarray(out.vce_norm[-1]), 0.0, atol=0.02)  # SOL (slow, long SE) last
+    np.testing.assert_allclose(np.asarray(out.vce_norm[-1]), 0.0, atol=1e-3)
     # settled isometric force is A f_l F_max with A → 1 (f_v = 1, no PE/BE below l̃ = 1)
     fl = np.asarray(out.f_l[-1])
     short = np.asarray(out.lce_norm[-1]) < 1.0

@@ -45,7 +45,9 @@ def test_smoke_outputs(smoke_runs):
         assert key in summ
     assert summ["generations"] == 2 and summ["metabolic_model"] == "umberger2003"
     assert summ["best_cost_during_run"] == pytest.approx(min(r["best"] for r in log), rel=1e-6)
-    assert full["cost"] == pytest.approx(summ["best_cost_during_run"], rel=1e-3)  # re-evaluated best
+    # the shipped set is the candidate with the lowest single-world cost (what `evaluate` reproduces)
+    assert summ["cost"] == pytest.approx(min(c["cost"] for c in summ["candidates"]), rel=1e-6)
+    assert {c["candidate"] for c in summ["candidates"]} >= {"best_so_far", "mean", "last_generation_0"}
 
 
 def test_resume_reproduces_uninterrupted_run(smoke_runs):
