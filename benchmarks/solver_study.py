@@ -99,7 +99,7 @@ def main() -> None:
             rows.append(r)
     ref = walk_start(0.00025, 1, 4, a.horizon)
     walk = []
-    for dt, sub, it in ((0.0005, 1, 4), (0.00125, 3, 4), (0.0025, 5, 4), (0.0025, 5, 1), (0.0005, 1, 1)):
+    for dt, sub, it in ((0.0005, 1, 4), (0.00125, 3, 4), (0.0025, 5, 4), (0.0025, 5, 1)):
         r = walk_start(dt, sub, it, a.horizon)
         tr, tc = np.asarray(ref["t"]), np.asarray(r["t"])
         k = [int(np.argmin(np.abs(tr - x))) for x in tc]

@@ -58,6 +58,11 @@ class EvalCfg:
     metabolic: str = "umberger2003"
     fall_height: float = 0.8
     chunk: float = 1.0
+    scenarios: int = 1  # robust optimisation: evaluate each set at S initial speeds, cost = worst of them
+    speed_jitter: float = 0.03  # m/s between scenario initial speeds (offsets 0, j, 2j, ...)
+
+    def speed_offsets(self) -> tuple[float, ...]:
+        return tuple(self.speed_jitter * k for k in range(self.scenarios))
 
 
 @dataclasses.dataclass(frozen=True)
@@ -203,6 +208,10 @@ def validate(cfg: Config, base_dir: Path | None = None) -> None:
 
     if e.metabolic not in MODELS:
         bad("evaluation", "metabolic", f"must be one of {sorted(MODELS)}, got {e.metabolic!r}")
+    if not 1 <= e.scenarios <= 64:
+        bad("evaluation", "scenarios", f"must be in [1, 64], got {e.scenarios}")
+    if not 0 <= e.speed_jitter <= 1:
+        bad("evaluation", "speed_jitter", f"must be in [0, 1] m/s, got {e.speed_jitter}")
     if not 0.2 < e.fall_height < 1.3:
         bad("evaluation", "fall_height", f"must be in (0.2, 1.3) m, got {e.fall_height}")
     if o.strategy not in STRATEGIES:

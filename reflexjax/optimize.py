@@ -96,7 +96,8 @@ class Optimizer:
         self.cfg = cfg
         self.out = Path(out_dir)
         self.rollout = rollout or build_rollout(cfg)
-        self.batch = self.rollout.make_batch_fn()
+        self.n_scen = cfg.evaluation.scenarios
+        self.batch = self.rollout.make_batch_fn(cfg.evaluation.speed_offsets())
         self.x0 = jnp.asarray(initial_raw(cfg), jnp.float32)
         self.v_tgt = cfg.evaluation.v_tgt
         self._gen_fns: dict[int, Any] = {}
@@ -106,14 +107,20 @@ class Optimizer:
         if population in self._gen_fns:
             return self._gen_fns[population]
         strat, sparams = make_strategy(self.cfg, population, self.x0)
-        batch, v_tgt = self.batch, self.v_tgt
+        batch, v_tgt, n_scen = self.batch, self.v_tgt, self.n_scen
 
         def generation(state, key):
             k_ask, k_tell = jax.random.split(key)
             pop, state = strat.ask(k_ask, state, sparams)
             pop = prm.clip_raw(pop)
             summ = batch(pop)
-            fit = cost_eqn1(summ, v_tgt)
+            # robust evaluation: each individual's cost is its worst scenario, and its logged summary
+            # is that scenario's
+            cost = cost_eqn1(summ, v_tgt).reshape(-1, n_scen)
+            worst = jnp.argmax(cost, axis=1)
+            fit = jnp.max(cost, axis=1)
+            idx = jnp.arange(cost.shape[0]) * n_scen + worst
+            summ = jax.tree.map(lambda a: a[idx], summ)
             state, _ = strat.tell(k_tell, pop, fit, state, sparams)
             return state, pop, fit, summ
 

@@ -338,15 +338,26 @@ class Rollout:
         )
 
     # -- batched evaluation ---------------------------------------------------------------------------
-    def make_batch_fn(self) -> Callable[[jax.Array], Summary]:
-        """``raw (B, 82|2×82) -> Summary (B,)``: one jitted call for a whole population (or sweep)."""
+    def make_batch_fn(self, speed_offsets: tuple[float, ...] = (0.0,)) -> Callable[[jax.Array], Summary]:
+        """``raw (B, 82|2×82) -> Summary (B·S,)``: one jitted call for a whole population (or sweep).
+
+        Each parameter set is evaluated in S = len(speed_offsets) scenarios whose initial forward speed is
+        the configured one plus an offset (m/s); worlds are ordered individual-major (b·S + s).
+        """
         n_chunks = int(math.ceil(self.n_steps / self.chunk_steps))
         chunk = self.chunk_steps
         vstep = jax.vmap(lambda s, c: self.step(s, c)[0])
+        offsets = jnp.asarray(speed_offsets, jnp.float32)
+        n_scen = len(speed_offsets)
 
         def run(raw: jax.Array) -> Summary:
+            raw = jnp.repeat(raw, n_scen, axis=0)
             ctrls = jax.vmap(prm.to_control)(raw)
-            st = jax.vmap(self.init)(raw)
+            n = raw.shape[0]
+            qvel0 = jnp.broadcast_to(self.qvel0, (n, self.qvel0.shape[0]))
+            qvel0 = qvel0.at[:, 0].add(jnp.tile(offsets, n // n_scen))
+            qpos0 = jnp.broadcast_to(self.qpos0, (n, self.qpos0.shape[0]))
+            st = jax.vmap(self.init)(raw, qpos0, qvel0)
 
             def body_fn(carry):
                 st, k = carry

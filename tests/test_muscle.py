@@ -78,9 +78,7 @@ def test_standing_normalised_ce_lengths_both_legs() -> None:
             assert lce_norm[leg, m] == pytest.approx(LCE_STANDING[name], abs=1e-3), (leg, name)
     np.testing.assert_allclose(np.asarray(s.A), 0.01)
     # tendon exactly at slack: no force at t = 0
-    np.testing.assert_allclose(
-        np.asarray(M.mtu_length(STAND) - s.lce), np.broadcast_to(M.L_SLACK, (2, 11)), atol=1e-6
-    )
+    np.testing.assert_allclose(np.asarray(M.mtu_length(STAND) - s.lce), np.broadcast_to(M.L_SLACK, (2, 11)), atol=1e-6)
 
 
 def test_standing_moment_arms_both_legs() -> None:
@@ -330,9 +328,9 @@ def test_no_nan_over_grid_of_states_angles_and_stimulations() -> None:
     phi = np.stack([poses, poses[::-1]], 1)  # (81, 2, 4)
     phi = np.concatenate([phi] * 4).astype(np.float32)  # 324 worlds
     B = len(phi)
-    stim = np.concatenate(
-        [np.zeros((81, 2, 11)), np.ones((81, 2, 11)), rng.uniform(0, 1, (162, 2, 11))]
-    ).astype(np.float32)
+    stim = np.concatenate([np.zeros((81, 2, 11)), np.ones((81, 2, 11)), rng.uniform(0, 1, (162, 2, 11))]).astype(
+        np.float32
+    )
     dphi = np.concatenate([np.zeros((162, 2, 4)), rng.choice([-20.0, 20.0], (162, 2, 4))]).astype(np.float32)
     lce_norm = rng.choice([0.1, 0.3, 1.0, 2.0, 3.0], (B, 2, 11))
     A = rng.choice([0.0, 0.01, 1.0], (B, 2, 11))

@@ -88,3 +88,66 @@ def test_bad_configs_exit_2_with_one_line(tmp_path, text, needle):
 def test_missing_config_file(tmp_path):
     r = run_cli("optimize", str(tmp_path / "nope.toml"))
     assert r.returncode == 2 and "not found" in r.stderr and len(r.stderr.strip().splitlines()) == 1
+
+
+def test_cli_optimize_smoke_end_to_end(tmp_path, root):
+    """`reflexjax optimize experiments/smoke.toml` as a user runs it (compiles hit the persistent cache)."""
+    out = tmp_path / "cli"
+    r = run_cli("optimize", str(root / "experiments" / "smoke.toml"), "--out", str(out))
+    assert r.returncode == 0, r.stderr[-2000:]
+    assert (out / "best_params.json").is_file() and (out / "summary.json").is_file()
+    assert len((out / "log.jsonl").read_text().splitlines()) == 2
+    assert "gen 2/2" in r.stderr  # plain progress lines when not on a terminal
+
+
+@pytest.mark.parametrize("strategy", ["cma_es", "sep_cma_es", "open_es"])
+def test_strategies_minimise_a_quadratic(smoke_cfg, strategy):
+    """Every selectable evosax strategy runs ask/tell under jit and improves a toy objective."""
+    import dataclasses
+
+    import jax
+    import jax.numpy as jnp
+
+    from reflexjax.optimize import make_strategy
+
+    cfg = dataclasses.replace(smoke_cfg, optimizer=dataclasses.replace(smoke_cfg.optimizer, strategy=strategy,
+                                                                       sigma0=0.3, learning_rate=0.1))
+    x0 = jnp.ones(82)
+    strat, params = make_strategy(cfg, 16, x0)
+    state = strat.init(jax.random.key(0), x0, params)
+
+    @jax.jit
+    def gen(state, key):
+        k1, k2 = jax.random.split(key)
+        pop, state = strat.ask(k1, state, params)
+        fit = jnp.sum(pop**2, axis=1)
+        state, _ = strat.tell(k2, pop, fit, state, params)
+        return state, fit.min()
+
+    first = None
+    for g in range(60):
+        state, best = gen(state, jax.random.key(g + 1))
+        first = float(best) if first is None else first
+    assert float(best) < 0.5 * first
+
+
+@pytest.mark.parametrize("mode", ["ipop", "bipop"])
+def test_restart_policy(smoke_cfg, smoke_rollout, tmp_path, mode):
+    """IPOP doubles the population on stagnation; BIPOP interleaves smaller populations."""
+    import dataclasses
+
+    from reflexjax.optimize import GenStats
+
+    cfg = dataclasses.replace(smoke_cfg, optimizer=dataclasses.replace(smoke_cfg.optimizer, restarts=mode))
+    opt = Optimizer(cfg, tmp_path, rollout=smoke_rollout[0])
+    host = {"restart": 0, "population": 4, "gen_in_restart": 7, "best_restart_cost": float("inf"), "stagnant": 0}
+    pops = []
+    for _ in range(3):
+        for g in range(31):  # no improvement for 30 generations triggers a restart
+            opt._maybe_restart(host, None, GenStats(g, 1.0, 1.0, 0.05, 0, 0, 0, 0, 0, 0, host["restart"], 4))
+        assert host.pop("_reset") and host["gen_in_restart"] == 0
+        pops.append(host["population"])
+    if mode == "ipop":
+        assert pops == [8, 16, 32]
+    else:
+        assert pops[0] == 8 and pops[2] == 32 and 2 <= pops[1] <= 16
