@@ -75,6 +75,8 @@ class OptCfg:
     max_restarts: int = 4
     checkpoint_every: int = 10
     learning_rate: float = 0.05  # open_es: optax Adam learning rate
+    final_samples: int = 0  # populations drawn from the final distribution for the final selection
+    final_speed_tol: float = 0.05  # m/s: final selection prefers steady sets this close to v_tgt
 
 
 @dataclasses.dataclass(frozen=True)
@@ -226,6 +228,10 @@ def validate(cfg: Config, base_dir: Path | None = None) -> None:
         bad("optimizer", "restarts", f"must be one of {RESTARTS}, got {o.restarts!r}")
     if o.checkpoint_every < 1:
         bad("optimizer", "checkpoint_every", f"must be >= 1, got {o.checkpoint_every}")
+    if o.final_samples < 0 or o.final_samples > 100:
+        bad("optimizer", "final_samples", f"must be in [0, 100], got {o.final_samples}")
+    if not o.final_speed_tol > 0:
+        bad("optimizer", "final_speed_tol", f"must be positive, got {o.final_speed_tol}")
     if not o.learning_rate > 0:
         bad("optimizer", "learning_rate", f"must be positive, got {o.learning_rate}")
     ic = cfg.initial
@@ -258,7 +264,8 @@ def override(cfg: Config, section: str, **kw: Any) -> Config:
     """A copy of ``cfg`` with some keys of one section replaced (re-validated)."""
     sec = dataclasses.replace(getattr(cfg, section), **kw)
     new = dataclasses.replace(cfg, **{section: sec})
-    validate(new)
+    base = Path(cfg.source).parent if cfg.source and not cfg.source.startswith("<") else None
+    validate(new, base)
     return new
 
 

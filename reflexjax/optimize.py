@@ -82,7 +82,7 @@ class GenStats:
     fallen: int
     steady: int
     best_speed: float
-    best_cot: float
+    best_cot: float | None
     wall_s: float
     steps_per_s: float
     restart: int
@@ -234,7 +234,7 @@ class Optimizer:
         finally:
             bar.close()
         if host["generation"] >= total:
-            return self.finish(host)
+            return self.finish(host, state)
         return {"interrupted_at": host["generation"]}
 
     def _stats(self, gen_no, host, state, pop, fit, summ: Summary, wall) -> GenStats:
@@ -250,7 +250,8 @@ class Optimizer:
         return GenStats(
             generation=gen_no, best=float(fit[i]), median=float(np.median(fit)), sigma=float(np.mean(std)),
             fallen=int(np.asarray(summ.fell).sum()), steady=int(np.asarray(summ.steady).sum()),
-            best_speed=float(np.asarray(summ.speed)[i]), best_cot=float(np.asarray(summ.cost_of_transport)[i]),
+            best_speed=float(np.asarray(summ.speed)[i]),
+            best_cot=nan_safe(float(np.asarray(summ.cost_of_transport)[i])),
             wall_s=wall, steps_per_s=steps / max(wall, 1e-9), restart=host["restart"], population=len(fit),
         )
 
@@ -278,31 +279,43 @@ class Optimizer:
         host["stagnant"] = 0
         host["_reset"] = True
 
-    def select_final(self, host: dict[str, Any]) -> tuple[np.ndarray, Summary, str, list[dict[str, Any]]]:
-        """Re-evaluate the candidates one world at a time — exactly as ``reflexjax evaluate`` will — and
-        keep the lowest cost. Candidates: best so far, the distribution mean, the last generation's best.
+    def select_final(self, host: dict[str, Any], state=None) -> tuple[np.ndarray, Summary, str, list[dict[str, Any]]]:
+        """Re-evaluate candidates one world at a time — exactly as ``reflexjax evaluate`` will — and keep one.
+
+        Candidates: the best so far, the distribution mean, the last generation's best three, and
+        ``final_samples`` populations drawn from the final distribution (keys 1000, 1001, ...). The kept one
+        is, among the steady candidates whose speed is within ``final_speed_tol`` of v_tgt, the one with the
+        lowest eqn-(1) cost; if there is none, the lowest cost overall.
 
         A gait on the edge of the six-steady-steps test can pass inside a batch and fail alone (float
         rounding differs with the batch shape and the dynamics are chaotic); selecting by the single-world
         evaluation makes the shipped numbers reproducible by the user's own command.
         """
+        o = self.cfg.optimizer
         fn = self.rollout.make_batch_fn()
         cands = [("best_so_far", host["best_params"]), ("mean", host.get("mean"))]
         cands += [(f"last_generation_{i}", p) for i, p in enumerate(host.get("top_params", []))]
-        rows, best = [], None
+        if state is not None and o.final_samples > 0:
+            strat, sparams, _ = self.gen_fn(host["population"])
+            for k in range(o.final_samples):
+                pop, _ = strat.ask(jax.random.key(1000 + k), state, sparams)
+                cands += [(f"sample{k}_{i}", p) for i, p in enumerate(np.asarray(prm.clip_raw(pop)))]
+        rows, scored = [], []
         for name, p in cands:
             if p is None:
                 continue
             raw = np.asarray(p, np.float32)
             s = evaluate_raw(self.rollout, raw, fn)
             c = float(cost_eqn1(jax.tree.map(jnp.asarray, s), self.v_tgt))
-            rows.append({"candidate": name, "cost": c, "steady": bool(s.steady), "fell": bool(s.fell)})
-            if best is None or c < best[0]:
-                best = (c, raw, s, name)
-        return best[1], best[2], best[3], rows
+            ok = bool(s.steady) and abs(float(s.speed) - self.v_tgt) <= o.final_speed_tol
+            rows.append({"candidate": name, "cost": c, "steady": bool(s.steady), "fell": bool(s.fell),
+                         "speed_mps": float(s.speed), "within_speed_tol": ok})
+            scored.append(((not ok, c), raw, s, name))
+        _, raw, s, name = min(scored, key=lambda t: t[0])
+        return raw, s, name, rows
 
-    def finish(self, host: dict[str, Any]) -> dict[str, Any]:
-        best, s, chosen, rows = self.select_final(host)
+    def finish(self, host: dict[str, Any], state=None) -> dict[str, Any]:
+        best, s, chosen, rows = self.select_final(host, state)
         meta = {"source": "reflexjax optimize", "config_file": self.cfg.source, "generations": host["generation"],
                 "cost": float(cost_eqn1(jax.tree.map(jnp.asarray, s), self.v_tgt)), "candidate": chosen,
                 "config": self.cfg.to_dict()}
@@ -334,7 +347,11 @@ def evaluate_raw(rollout: Rollout, raw: np.ndarray | jax.Array, fn=None) -> Summ
 def summary_dict(s: Summary, v_tgt: float) -> dict[str, Any]:
     """The JSON record of one evaluation (``reflexjax evaluate --json``)."""
     cost = float(cost_eqn1(jax.tree.map(jnp.asarray, s), v_tgt))
-    f = lambda x: float(np.asarray(x))
+
+    def f(x) -> float | None:
+        v = float(np.asarray(x))
+        return v if math.isfinite(v) else None
+
     return {
         "fell": bool(s.fell), "diverged": bool(s.diverged), "fall_time_s": f(s.fall_time) if bool(s.fell) else None,
         "distance_m": f(s.distance), "duration_s": f(s.duration), "steady": bool(s.steady),

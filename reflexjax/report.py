@@ -726,7 +726,7 @@ def demo_params() -> tuple[np.ndarray, Any, str, bool]:
 
 def demo_command(out: str, duration: float) -> int:
     """``reflexjax demo``: evaluate the shipped gait, write summary.json, the report and a video."""
-    from reflexjax.optimize import device_name, summary_dict
+    from reflexjax.optimize import device_name, evaluate_raw, summary_dict
     from reflexjax.render import RenderUnavailable, render_trace
 
     out_dir = _make_dir(out)
@@ -737,8 +737,14 @@ def demo_command(out: str, duration: float) -> int:
         print(f"demo: {SHIPPED_GAIT} not found; using the {label}", file=sys.stderr)
     t0 = time.perf_counter()
     run = run_trace(cfg, raw, duration)
+    # the headline numbers come from the same single-world batched evaluation as `reflexjax evaluate`
+    # (the traced run records the figures; a chaotic gait can differ in the last digits between the two)
+    with Status().stage("evaluating (the same call as `reflexjax evaluate`)"):
+        evaluated = evaluate_raw(run.rollout, raw)
     summary: dict[str, Any] = {
-        **summary_dict(run.summary, cfg.evaluation.v_tgt),
+        **summary_dict(evaluated, cfg.evaluation.v_tgt),
+        "traced_run": {k: v for k, v in summary_dict(run.summary, cfg.evaluation.v_tgt).items()
+                       if k in ("fell", "steady", "speed_mps", "cost_of_transport", "distance_m")},
         "metabolic_model": cfg.evaluation.metabolic, "params": label, "shipped_gait": shipped,
         "config": cfg.source,
         "simulated_s": run.rollout.cfg.duration, "device": device_name(),

@@ -326,7 +326,9 @@ class Rollout:
         v_avg = jnp.where(steady, dxy / jnp.maximum(dT, 1e-6), jnp.zeros(2))
         dist6 = jnp.linalg.norm(dxy)
         cot_steady = dE / (self.mass * jnp.maximum(dist6, 1e-3))
-        cot_total = m.energy / (self.mass * jnp.maximum(jnp.abs(distance), 1e-3))
+        # cost of transport is undefined for a walker that barely moved (NaN, reported as null)
+        cot_total = jnp.where(jnp.abs(distance) > 0.5, m.energy / (self.mass * jnp.maximum(jnp.abs(distance), 1e-3)),
+                              jnp.nan)
         speed = jnp.where(steady, jnp.linalg.norm(v_avg), distance / jnp.maximum(duration, dt))
         return Summary(
             fell=fell, diverged=m.diverged, fall_time=jnp.where(fell, duration, cfg.duration), duration=duration,
