@@ -32,7 +32,7 @@ class RunCfg:
 class BodyCfg:
     variant: str = "3d"  # "3d" or "2d" (sagittal)
     timestep: float = 0.0005  # s, control = physics step; must realise every delay of spec §3
-    muscle_substeps: int = 1
+    muscle_substeps: int = 5  # 0.1 ms explicit muscle sub-steps at the 0.5 ms default step (docs/muscle.md)
     solver: str = "Newton"
     iterations: int = 4
     ls_iterations: int = 8

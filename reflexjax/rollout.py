@@ -36,7 +36,7 @@ class RolloutConfig:
     """Static settings of a rollout (hashable; changing one recompiles)."""
 
     duration: float = 20.0  # s of simulated time per evaluation
-    muscle_substeps: int = 1  # explicit muscle sub-steps per control step
+    muscle_substeps: int = 5  # explicit muscle sub-steps per control step (0.1 ms at 0.5 ms, docs/muscle.md)
     chunk: float = 1.0  # s per scan chunk between early-stop checks
     m4_wiring: str = "sg_code"
     metabolic: str = "umberger2003"
