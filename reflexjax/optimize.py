@@ -348,9 +348,7 @@ def summary_dict(s: Summary, v_tgt: float) -> dict[str, Any]:
     """The JSON record of one evaluation (``reflexjax evaluate --json``)."""
     cost = float(cost_eqn1(jax.tree.map(jnp.asarray, s), v_tgt))
 
-    def f(x) -> float | None:
-        v = float(np.asarray(x))
-        return v if math.isfinite(v) else None
+    f = lambda x: nan_safe(float(np.asarray(x)))
 
     return {
         "fell": bool(s.fell), "diverged": bool(s.diverged), "fall_time_s": f(s.fall_time) if bool(s.fell) else None,
@@ -405,5 +403,6 @@ class _Progress:
             self.p.stop()
 
 
-def nan_safe(x: float) -> float | None:
+def nan_safe(x: float | None) -> float | None:
+    """``x``, or None where it is missing or not finite (JSON has no NaN)."""
     return None if (x is None or not math.isfinite(x)) else x

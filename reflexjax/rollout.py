@@ -25,7 +25,7 @@ from reflexjax import spinal as sp
 from reflexjax import supraspinal as ss
 from reflexjax.body import Body, InitialCondition, generalized_force, initial_qpos_qvel, soft_limit_torque
 from reflexjax.metabolic import MODELS as METABOLIC_MODELS
-from reflexjax.sensors import Sensors, filter_load, heading_axes, read_sensors
+from reflexjax.sensors import Sensors, filter_load, read_sensors
 
 N_RING = 7  # touch-downs kept: six steps need seven touch-downs
 MAX_SPEED = 8.0  # m/s: a trunk faster than this means the simulation diverged
@@ -405,7 +405,3 @@ class Rollout:
 
         return jax.jit(run)
 
-
-def heading(R: jax.Array) -> jax.Array:
-    """Heading ψ of a trunk rotation matrix (re-exported for reports)."""
-    return heading_axes(R)[2]

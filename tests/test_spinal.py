@@ -685,5 +685,5 @@ def test_population_compiles_once_and_matches_single():
         ref = single(*one)
         got = jax.tree.map(lambda x, i=i: x[i], o2)
         for a, b in zip(jax.tree.leaves(got), jax.tree.leaves(ref), strict=True):
-            np.testing.assert_allclose(np.asarray(a), np.asarray(b), rtol=1e-6, atol=1e-7)
+            np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
     assert TRACES["n"] == 2  # the unbatched function compiled once for all 16 calls
