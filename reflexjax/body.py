@@ -80,6 +80,8 @@ class Body:
     contact_leg: np.ndarray  # (ncon,) leg (0/1) of each MJX contact slot's foot sphere, -1 if none
     leg_mass: float  # mass of one leg (thigh + shank + foot), kg
     settings: SolverSettings
+    tile_ids: np.ndarray = dataclasses.field(default_factory=lambda: np.zeros((0, 3), np.int32))  # (2, 3) boxes
+    obstacle_ids: np.ndarray = dataclasses.field(default_factory=lambda: np.zeros(0, np.int32))  # box geoms
 
     @property
     def planar(self) -> bool:
@@ -118,12 +120,35 @@ def load_mj_model(variant: str = "3d", settings: SolverSettings | None = None,
     return model
 
 
+def with_tiles(xml: str) -> str:
+    """The MJCF ``xml`` with its floor plane replaced by the six moving tile boxes (terrain.tile_geoms)."""
+    import re
+
+    from reflexjax import terrain as tr
+
+    xml, n = re.subn(r'<geom name="floor"[^>]*/>', tr.tile_geoms(), xml)
+    if n != 1:
+        raise UserError("MJCF has no single <geom name=\"floor\" .../> to replace by the terrain tiles")
+    return xml
+
+
 def load_body(variant: str = "3d", settings: SolverSettings | None = None,
-              xml: str | None = None) -> Body:
-    """Compile the body for MJX. ``xml`` overrides the MJCF (terrains add geoms to it)."""
+              xml: str | None = None, tiles: bool = False, n_obstacles: int = 0) -> Body:
+    """Compile the body for MJX. ``xml`` overrides the MJCF; ``tiles`` replaces the floor plane by the
+    six moving tile boxes (stairs, rough ground); ``n_obstacles`` adds that many obstacle boxes (both
+    placed per world by the scenario)."""
     from mujoco import mjx  # imported here: MJX prints "Failed to import warp" on import
 
+    from reflexjax import terrain as tr
+
     settings = settings or SolverSettings()
+    if tiles or n_obstacles:
+        if xml is None:
+            xml = (mjcf_dir() / ("human3d.xml" if variant == "3d" else "human2d.xml")).read_text()
+    if tiles:
+        xml = with_tiles(xml)
+    if n_obstacles:
+        xml = xml.replace("<worldbody>", "<worldbody>\n    " + tr.obstacle_geoms(n_obstacles), 1)
     model = load_mj_model(variant, settings, xml)
 
     def jid(name: str) -> int:
@@ -148,6 +173,10 @@ def load_body(variant: str = "3d", settings: SolverSettings | None = None,
         return mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_SITE, name)
 
     contact = np.array([[gid(f"{g}_{s}") for g in ("ball1", "ball2", "heel1", "heel2")] for s in LEGS])
+    # collision bits: every foot sphere touches the floor/obstacles (bit 0); left spheres also the left
+    # tile boxes (bit 1), right spheres the right ones (bit 2)
+    model.geom_contype[contact[0]] = 1 | 2
+    model.geom_contype[contact[1]] = 1 | 4
     foot_bodies = {bid(f"foot_{s}") for s in LEGS}
     floor = np.array([g for g in range(model.ngeom)
                       if model.geom_conaffinity[g] and model.geom_bodyid[g] not in foot_bodies], dtype=np.int32)
@@ -165,6 +194,9 @@ def load_body(variant: str = "3d", settings: SolverSettings | None = None,
         thigh_ids=np.array([bid(f"thigh_{s}") for s in LEGS]), foot_ids=np.array([bid(f"foot_{s}") for s in LEGS]),
         contact_geoms=contact, floor_geoms=floor, landmark_sites=sites, trunk_site=sid("trunk_com"),
         contact_leg=contact_leg, leg_mass=leg_mass, settings=settings,
+        tile_ids=(np.array([[gid(f"tile_{s}{k}") for k in range(3)] for s in LEGS], dtype=np.int32) if tiles
+                  else np.zeros((0, 3), np.int32)),
+        obstacle_ids=np.array([gid(f"obstacle_{k}") for k in range(n_obstacles)], dtype=np.int32),
     )
 
 

@@ -1,4 +1,5 @@
-"""``reflexjax`` command line: info, params, optimize, evaluate, report, render, demo.
+"""``reflexjax`` command line: info, params, optimize, sweep, evaluate, report, render, demo, robustness,
+analyse, stim.
 
 Every error a user can cause prints one line to stderr and exits with code 2 (never a traceback).
 """
@@ -75,16 +76,66 @@ def _cfg_for_params(config: str | None, params: str):
     return config_from_params_meta(params) or Config()
 
 
+def _distributed(a: argparse.Namespace) -> None:
+    """``jax.distributed.initialize`` for a multi-host launch (one process per host, docs/scaling.md)."""
+    if a.coordinator is None:
+        if a.num_processes is not None or a.process_id is not None:
+            from reflexjax.errors import UserError
+
+            raise UserError("--num-processes/--process-id need --coordinator HOST:PORT")
+        return
+    if a.num_processes is None or a.process_id is None:
+        from reflexjax.errors import UserError
+
+        raise UserError("--coordinator needs --num-processes and --process-id")
+    import jax
+
+    jax.distributed.initialize(coordinator_address=a.coordinator, num_processes=a.num_processes,
+                               process_id=a.process_id)
+
+
 def _cmd_optimize(a: argparse.Namespace) -> int:
     from reflexjax.config import override
     from reflexjax.optimize import Optimizer
 
+    _distributed(a)
     cfg = _load_cfg(a.config)
     if a.generations is not None:
         cfg = override(cfg, "optimizer", generations=a.generations)
+    if a.devices is not None:
+        cfg = override(cfg, "run", devices=a.devices)
     out = Path(a.out) if a.out else Path("runs") / cfg.run.name
     opt = Optimizer(cfg, out)
-    res = opt.run(resume=a.resume)
+    res = opt.run(resume=a.resume, finish=not a.no_finish)
+    print(json.dumps(res, indent=2))
+    return 0
+
+
+def _cmd_sweep(a: argparse.Namespace) -> int:
+    from reflexjax.sweep import Sweep, load_sweep
+
+    _distributed(a)
+    runs, out = load_sweep(a.sweep)
+    if a.devices is not None:
+        import dataclasses
+
+        from reflexjax.config import override
+
+        runs = [dataclasses.replace(r, cfg=override(r.cfg, "run", devices=a.devices)) for r in runs]
+    if a.generations is not None:
+        import dataclasses
+
+        runs = [dataclasses.replace(r, generations=a.generations) for r in runs]
+    if a.only:
+        keep = set(a.only.split(","))
+        unknown = keep - {r.name for r in runs}
+        if unknown:
+            from reflexjax.errors import UserError
+
+            raise UserError(f"{a.sweep}: --only names unknown runs {sorted(unknown)}")
+        runs = [r for r in runs if r.name in keep]
+    res = Sweep(runs, Path(a.out) if a.out else out).run(resume=a.resume, finish=not a.no_finish,
+                                                         time_limit=a.time_limit)
     print(json.dumps(res, indent=2))
     return 0
 
@@ -101,7 +152,7 @@ def _cmd_evaluate(a: argparse.Namespace) -> int:
         raise UserError(f"--duration must be positive, got {a.duration}")
     ro = build_rollout(cfg, duration=a.duration)
     s = evaluate_raw(ro, raw)
-    res = summary_dict(s, cfg.evaluation.v_tgt)
+    res = summary_dict(s, cfg.evaluation.v_tgt, cfg.evaluation.cost, cfg.evaluation.yaw_weight)
     res["metabolic_model"] = cfg.evaluation.metabolic
     res["params"] = a.params
     if a.json:
@@ -130,6 +181,13 @@ def _cmd_demo(a: argparse.Namespace) -> int:
     return demo_command(a.out, a.duration)
 
 
+def _add_dist_args(q: argparse.ArgumentParser) -> None:
+    q.add_argument("--devices", type=int, help="shard the worlds over this many JAX devices (run.devices)")
+    q.add_argument("--coordinator", help="multi-host: coordinator HOST:PORT (jax.distributed.initialize)")
+    q.add_argument("--num-processes", type=int, help="multi-host: number of processes (one per host)")
+    q.add_argument("--process-id", type=int, help="multi-host: this process's index")
+
+
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="reflexjax", description=__doc__)
     sub = p.add_subparsers(dest="cmd", required=True)
@@ -150,7 +208,19 @@ def build_parser() -> argparse.ArgumentParser:
     q.add_argument("--out")
     q.add_argument("--generations", type=int)
     q.add_argument("--resume", action="store_true")
+    q.add_argument("--no-finish", action="store_true", help="skip the final single-world selection (resume later)")
+    _add_dist_args(q)
     q.set_defaults(fn=_cmd_optimize)
+    q = sub.add_parser("sweep", help="optimise several runs together, one batched call per generation")
+    q.add_argument("sweep")
+    q.add_argument("--out")
+    q.add_argument("--generations", type=int, help="generation count of every run")
+    q.add_argument("--only", help="comma-separated run names")
+    q.add_argument("--resume", action="store_true")
+    q.add_argument("--no-finish", action="store_true", help="skip the final single-world selections")
+    q.add_argument("--time-limit", type=float, help="stop (checkpointed) after this many seconds")
+    _add_dist_args(q)
+    q.set_defaults(fn=_cmd_sweep)
     q = sub.add_parser("evaluate", help="evaluate a parameter file")
     q.add_argument("params")
     q.add_argument("--config")
@@ -173,6 +243,17 @@ def build_parser() -> argparse.ArgumentParser:
     q.add_argument("--out", default="out/demo")
     q.add_argument("--duration", type=float, default=20.0)
     q.set_defaults(fn=_cmd_demo)
+    for mod in ("robustness", "analysis"):
+        import importlib
+
+        try:
+            m = importlib.import_module(f"reflexjax.{mod}")
+        except ModuleNotFoundError as err:
+            if err.name != f"reflexjax.{mod}":
+                raise
+            continue
+        if hasattr(m, "register"):
+            m.register(sub)
     return p
 
 
@@ -183,7 +264,8 @@ def main(argv: list[str] | None = None) -> int:
     parser = build_parser()
     a = parser.parse_args(argv)
     try:
-        return int(a.fn(a) or 0)
+        fn = getattr(a, "fn", None) or a.func
+        return int(fn(a) or 0)
     except UserError as e:
         print(f"reflexjax: error: {e}", file=sys.stderr)
         return 2

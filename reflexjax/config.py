@@ -17,6 +17,7 @@ from typing import Any
 from reflexjax import delay as dl
 from reflexjax.body import InitialCondition, SolverSettings
 from reflexjax.errors import UserError
+from reflexjax.terrain import TerrainCfg
 
 STRATEGIES = ("cma_es", "sep_cma_es", "open_es")
 RESTARTS = ("none", "ipop", "bipop")
@@ -26,6 +27,7 @@ RESTARTS = ("none", "ipop", "bipop")
 class RunCfg:
     name: str = "run"
     seed: int = 0
+    devices: int = 1  # JAX devices the world axis is sharded over (all hosts' devices after jax.distributed)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -49,6 +51,7 @@ class BodyCfg:
 class ControllerCfg:
     m4_wiring: str = "sg_code"  # "paper" or "sg_code" (spec §10.1)
     init_params: str = "default"  # "default" = shipped param_02cm, or a JSON file (relative to the config)
+    asymmetric: bool = False  # optimise separate left and right sets (2 × 82; turning)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -60,6 +63,8 @@ class EvalCfg:
     chunk: float = 1.0
     scenarios: int = 1  # robust optimisation: evaluate each set at S initial speeds, cost = worst of them
     speed_jitter: float = 0.03  # m/s between scenario initial speeds (offsets 0, j, 2j, ...)
+    cost: str = "eqn1"  # "eqn1" (spec §7.1) or "turn" (velocity term on |v|, minus yaw_weight × yaw rate)
+    yaw_weight: float = 100.0  # turn: cost per rad/s of (left) yaw rate
 
     def speed_offsets(self) -> tuple[float, ...]:
         return tuple(self.speed_jitter * k for k in range(self.scenarios))
@@ -87,6 +92,7 @@ class Config:
     controller: ControllerCfg = ControllerCfg()
     evaluation: EvalCfg = EvalCfg()
     optimizer: OptCfg = OptCfg()
+    terrain: TerrainCfg = TerrainCfg()
     source: str = "<embedded default>"
 
     def to_dict(self) -> dict[str, Any]:
@@ -98,7 +104,7 @@ class Config:
 SECTIONS = {f.name: f.type for f in dataclasses.fields(Config) if f.name != "source"}
 _SECTION_CLS = {
     "run": RunCfg, "body": BodyCfg, "initial": InitialCondition, "controller": ControllerCfg,
-    "evaluation": EvalCfg, "optimizer": OptCfg,
+    "evaluation": EvalCfg, "optimizer": OptCfg, "terrain": TerrainCfg,
 }
 
 
@@ -108,6 +114,10 @@ def _closest(name: str, options) -> str:
 
 
 def _typed(value: Any, default: Any, where: str) -> Any:
+    if isinstance(default, tuple):
+        if not isinstance(value, list) or any(isinstance(v, bool) or not isinstance(v, int | float) for v in value):
+            raise UserError(f"{where}: expected a list of numbers, got {value!r}")
+        return tuple(float(v) for v in value)
     if isinstance(default, bool):
         if not isinstance(value, bool):
             raise UserError(f"{where}: expected true/false, got {value!r}")
@@ -173,6 +183,8 @@ def validate(cfg: Config, base_dir: Path | None = None) -> None:
         raise UserError(f"{src}: [{sec}] {key} {msg}")
 
     b, e, o, c = cfg.body, cfg.evaluation, cfg.optimizer, cfg.controller
+    if not 1 <= cfg.run.devices <= 4096:
+        bad("run", "devices", f"must be in [1, 4096], got {cfg.run.devices}")
     if b.variant not in ("3d", "2d"):
         bad("body", "variant", f"must be '3d' or '2d', got {b.variant!r}")
     if not b.timestep > 0:
@@ -234,6 +246,11 @@ def validate(cfg: Config, base_dir: Path | None = None) -> None:
         bad("optimizer", "final_speed_tol", f"must be positive, got {o.final_speed_tol}")
     if not o.learning_rate > 0:
         bad("optimizer", "learning_rate", f"must be positive, got {o.learning_rate}")
+    if e.cost not in ("eqn1", "turn"):
+        bad("evaluation", "cost", f"must be 'eqn1' or 'turn', got {e.cost!r}")
+    if not 0 <= e.yaw_weight <= 1e4:
+        bad("evaluation", "yaw_weight", f"must be in [0, 1e4], got {e.yaw_weight}")
+    cfg.terrain.validate(src)
     ic = cfg.initial
     if not -5 <= ic.speed <= 10:
         bad("initial", "speed", f"must be in [-5, 10] m/s, got {ic.speed}")

@@ -39,3 +39,31 @@ def cost_eqn1(s: Summary, v_tgt: jax.Array | float, c0: float = C0) -> jax.Array
 def branch(cost: jax.Array, c0: float = C0) -> jax.Array:
     """0 = steady walking (c), 1 = not steady (b), 2 = fell (a), read back from a cost value."""
     return jnp.where(cost < c0, 0, jnp.where(cost < 2 * c0 - X_MAX, 1, 2))
+
+
+YAW_MAX = 2.0  # rad/s: the turning term is offset by yaw_weight × YAW_MAX so that branch (c) stays ≥ 0
+
+
+def cost_turn(s: Summary, v_tgt: jax.Array | float, yaw_weight: float, c0: float = C0) -> jax.Array:
+    """Turning variant of eqn (1) (spec §7.1, "maximise the change in trunk yaw"), branch (c) only changes:
+
+        J_c = 100 | ‖v_avg‖ − v_tgt | + C_E + yaw_weight · (YAW_MAX − min(ω, YAW_MAX))
+
+    with ω the heading rate over the last six steady steps (left turns > 0). Branches (a), (b) and the
+    ordering guarantee are those of :func:`cost_eqn1`.
+    """
+    v_tgt = jnp.asarray(v_tgt, jnp.float32)
+    a = 2 * c0 - jnp.clip(s.distance, -X_MAX, X_MAX)
+    b = c0 + jnp.clip(s.d_steady, 0.0, D_MAX)
+    speed = jnp.linalg.norm(s.v_avg, axis=-1)
+    turn = yaw_weight * (YAW_MAX - jnp.minimum(s.yaw_rate, YAW_MAX))
+    c = jnp.clip(100.0 * jnp.abs(speed - v_tgt) + s.cost_of_transport + turn, 0.0, c0 - 1.0)
+    j = jnp.where(s.fell, a, jnp.where(s.steady, c, b))
+    return jnp.where(jnp.isfinite(j), j, WORST)
+
+
+def cost_for(kind: str, s: Summary, v_tgt: float, yaw_weight: float = 0.0) -> jax.Array:
+    """The configured objective (``evaluation.cost``)."""
+    if kind == "turn":
+        return cost_turn(s, v_tgt, yaw_weight)
+    return cost_eqn1(s, v_tgt)

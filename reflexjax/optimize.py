@@ -24,9 +24,10 @@ import optax
 from evosax.algorithms import CMA_ES, Open_ES, Sep_CMA_ES
 
 from reflexjax import params as prm
+from reflexjax import scenario as scn_mod
 from reflexjax.body import load_body
 from reflexjax.config import Config, init_params_path
-from reflexjax.cost import C0, cost_eqn1
+from reflexjax.cost import C0, cost_for
 from reflexjax.errors import UserError
 from reflexjax.rollout import Rollout, RolloutConfig, Summary
 
@@ -40,21 +41,38 @@ def rollout_config(cfg: Config) -> RolloutConfig:
                          m4_wiring=cfg.controller.m4_wiring, metabolic=e.metabolic, fall_height=e.fall_height)
 
 
-def build_rollout(cfg: Config, duration: float | None = None) -> Rollout:
-    """The body and rollout of a config (``duration`` overrides the evaluation length)."""
-    body = load_body(cfg.body.variant, cfg.body.settings())
+def build_rollout(cfg: Config, duration: float | None = None, n_tiles: int | None = None,
+                  n_obstacles: int | None = None) -> Rollout:
+    """The body and rollout of a config (``duration`` overrides the evaluation length; ``n_tiles`` > 1 and
+    ``n_obstacles`` force terrain tiles / obstacle boxes, as a sweep that mixes terrains needs)."""
+    if n_tiles is None:
+        n_tiles = cfg.terrain.n_tiles() if cfg.terrain.uses_tiles else 1
+    if n_obstacles is None:
+        n_obstacles = len(cfg.terrain.obstacle_x) if cfg.terrain.kind == "obstacles" else 0
+    body = load_body(cfg.body.variant, cfg.body.settings(), tiles=n_tiles > 1, n_obstacles=n_obstacles)
     rc = rollout_config(cfg)
     if duration is not None:
         rc = dataclasses.replace(rc, duration=duration)
-    return Rollout(body, rc, cfg.initial)
+    return Rollout(body, rc, cfg.initial, terrain=cfg.terrain, n_tiles=n_tiles)
 
 
 def initial_raw(cfg: Config) -> np.ndarray:
+    """The start point of the search: (82,), or (164,) = left then right for ``controller.asymmetric``."""
     p = init_params_path(cfg)
     raw = prm.default_raw() if p is None else prm.load_json(p)
+    if cfg.controller.asymmetric:
+        return np.broadcast_to(raw, (2, prm.N_PARAMS)).reshape(-1).copy()
     if raw.ndim == 2:
-        raise UserError(f"{p}: separate left/right sets cannot seed a symmetric optimisation")
+        raise UserError(f"{p}: separate left/right sets cannot seed a symmetric optimisation "
+                        "(set [controller] asymmetric = true)")
     return raw
+
+
+def as_raw(x: np.ndarray | jax.Array, asymmetric: bool):
+    """A search vector (82,) or (164,) (or a batch of them) as parameters (…, 82) or (…, 2, 82)."""
+    if asymmetric:
+        return x.reshape(*x.shape[:-1], 2, prm.N_PARAMS)
+    return x
 
 
 def make_strategy(cfg: Config, population: int, x0: jax.Array):
@@ -89,39 +107,77 @@ class GenStats:
     population: int
 
 
+def output_dir(out: Path) -> Path:
+    """``out`` for the first JAX process; ``out/process_K`` for the others of a multi-host run, so that
+    no two processes write the same file (every process computes the same replicated CMA-ES state)."""
+    k = jax.process_index()
+    return Path(out) if k == 0 else Path(out) / f"process_{k}"
+
+
 class Optimizer:
     """One optimisation run (CMA-ES by default) with checkpoints and a JSONL log."""
 
-    def __init__(self, cfg: Config, out_dir: Path, rollout: Rollout | None = None):
+    def __init__(self, cfg: Config, out_dir: Path, rollout: Rollout | None = None, world=None):
+        """``rollout``/``world`` may be shared between runs (a sweep); the final selection then builds the
+        run's own rollout so that it matches ``reflexjax evaluate``."""
         self.cfg = cfg
-        self.out = Path(out_dir)
+        self.out = output_dir(Path(out_dir))
+        self.shared = rollout is not None and world is not None
         self.rollout = rollout or build_rollout(cfg)
+        self.world = world or self.rollout.make_world_fn(cfg.run.devices)
         self.n_scen = cfg.evaluation.scenarios
-        self.batch = self.rollout.make_batch_fn(cfg.evaluation.speed_offsets())
+        self.scns = scn_mod.for_config(cfg.terrain, cfg.evaluation.speed_offsets(), self.rollout.n_tiles,
+                                       self.rollout.n_obstacles)
+        self.asym = cfg.controller.asymmetric
         self.x0 = jnp.asarray(initial_raw(cfg), jnp.float32)
         self.v_tgt = cfg.evaluation.v_tgt
+        self._strats: dict[int, Any] = {}
         self._gen_fns: dict[int, Any] = {}
+
+    # -- the pieces of a generation (a sweep composes them over runs) ---------------------------------
+    def strategy(self, population: int):
+        if population not in self._strats:
+            self._strats[population] = make_strategy(self.cfg, population, self.x0)
+        return self._strats[population]
+
+    def ask(self, population: int, state, key):
+        """Sample and clip a population (P, D); returns (key for tell, population, state)."""
+        strat, sparams = self.strategy(population)
+        k_ask, k_tell = jax.random.split(key)
+        pop, state = strat.ask(k_ask, state, sparams)
+        pop = prm.clip_raw(as_raw(pop, self.asym)).reshape(pop.shape)
+        return k_tell, pop, state
+
+    def worlds(self, pop: jax.Array):
+        """Parameters and scenarios of the P·S worlds of a population, individual-major."""
+        raw = jnp.repeat(as_raw(pop, self.asym), self.n_scen, axis=0)
+        return raw, scn_mod.tile(self.scns, pop.shape[0])
+
+    def score(self, summ: Summary):
+        """Robust fitness: each individual's cost is its worst scenario (and its logged summary that one's)."""
+        e = self.cfg.evaluation
+        cost = cost_for(e.cost, summ, self.v_tgt, e.yaw_weight).reshape(-1, self.n_scen)
+        worst = jnp.argmax(cost, axis=1)
+        fit = jnp.max(cost, axis=1)
+        idx = jnp.arange(cost.shape[0]) * self.n_scen + worst
+        return fit, jax.tree.map(lambda a: a[idx], summ)
+
+    def tell(self, population: int, key, pop, fit, state):
+        strat, sparams = self.strategy(population)
+        state, _ = strat.tell(key, pop, fit, state, sparams)
+        return state
 
     # -- the jitted generation ---------------------------------------------------------------------
     def gen_fn(self, population: int):
         if population in self._gen_fns:
             return self._gen_fns[population]
-        strat, sparams = make_strategy(self.cfg, population, self.x0)
-        batch, v_tgt, n_scen = self.batch, self.v_tgt, self.n_scen
+        strat, sparams = self.strategy(population)
 
         def generation(state, key):
-            k_ask, k_tell = jax.random.split(key)
-            pop, state = strat.ask(k_ask, state, sparams)
-            pop = prm.clip_raw(pop)
-            summ = batch(pop)
-            # robust evaluation: each individual's cost is its worst scenario, and its logged summary
-            # is that scenario's
-            cost = cost_eqn1(summ, v_tgt).reshape(-1, n_scen)
-            worst = jnp.argmax(cost, axis=1)
-            fit = jnp.max(cost, axis=1)
-            idx = jnp.arange(cost.shape[0]) * n_scen + worst
-            summ = jax.tree.map(lambda a: a[idx], summ)
-            state, _ = strat.tell(k_tell, pop, fit, state, sparams)
+            k_tell, pop, state = self.ask(population, state, key)
+            summ = self.world(*self.worlds(pop))
+            fit, summ = self.score(summ)
+            state = self.tell(population, k_tell, pop, fit, state)
             return state, pop, fit, summ
 
         fns = (strat, sparams, jax.jit(generation))
@@ -129,7 +185,7 @@ class Optimizer:
         return fns
 
     def init_state(self, population: int, restart: int, mean: jax.Array):
-        strat, sparams, _ = self.gen_fn(population)
+        strat, sparams = self.strategy(population)
         key = jax.random.fold_in(jax.random.fold_in(jax.random.key(self.cfg.run.seed), restart), 10**6)
         return strat.init(key, mean, sparams)
 
@@ -179,12 +235,9 @@ class Optimizer:
         return host, state
 
     # -- main loop -------------------------------------------------------------------------------------
-    def run(self, generations: int | None = None, resume: bool = False, progress: bool | None = None,
-            stop_after: int | None = None) -> dict[str, Any]:
-        """Run (or resume) the optimisation; returns the summary dict. ``stop_after`` interrupts after
-        that many generations of this call (tests use it to simulate a crash)."""
-        cfg, o = self.cfg, self.cfg.optimizer
-        total = generations if generations is not None else o.generations
+    def start(self, resume: bool = False):
+        """Fresh (or resumed) host record and strategy state; writes config.json."""
+        o = self.cfg.optimizer
         self.out.mkdir(parents=True, exist_ok=True)
         log_path = self.out / LOG_NAME
         host = {"generation": 0, "restart": 0, "population": o.population, "gen_in_restart": 0,
@@ -205,35 +258,53 @@ class Optimizer:
             if self._ckpt_path().exists():
                 shutil.rmtree(self._ckpt_path())
             state = self.init_state(host["population"], 0, self.x0)
-        (self.out / "config.json").write_text(json.dumps(cfg.to_dict(), indent=2))
+        (self.out / "config.json").write_text(json.dumps(self.cfg.to_dict(), indent=2))
+        return host, state
+
+    def record(self, host, state, pop, fit, summ, wall: float, total: int, share_wall: float | None = None):
+        """Log one finished generation, maybe restart, maybe checkpoint; returns (state, stats).
+
+        ``share_wall`` is the wall time charged to this run (a sweep's generation is shared)."""
+        fit = np.asarray(fit)
+        stats = self._stats(host["generation"] + 1, host, state, pop, fit, summ, wall)
+        host["generation"] += 1
+        host["gen_in_restart"] += 1
+        host["wall_s"] += wall if share_wall is None else share_wall
+        with (self.out / LOG_NAME).open("a") as f:
+            f.write(json.dumps(dataclasses.asdict(stats)) + "\n")
+        self._maybe_restart(host, state, stats)
+        if host.pop("_reset", False):
+            state = self.init_state(host["population"], host["restart"], jnp.asarray(host["best_params"]))
+        if host["generation"] % self.cfg.optimizer.checkpoint_every == 0 or host["generation"] == total:
+            self.save_checkpoint(host, state)
+        return state, stats
+
+    def run(self, generations: int | None = None, resume: bool = False, progress: bool | None = None,
+            stop_after: int | None = None, finish: bool = True) -> dict[str, Any]:
+        """Run (or resume) the optimisation; returns the summary dict. ``stop_after`` interrupts after
+        that many generations of this call (tests use it to simulate a crash); ``finish=False`` skips the
+        final selection (run it later with ``--resume``)."""
+        total = generations if generations is not None else self.cfg.optimizer.generations
+        host, state = self.start(resume)
         bar = _Progress(total, host["generation"], progress)
         done_here = 0
         try:
             while host["generation"] < total:
-                g = host["generation"]
                 strat, sparams, gen = self.gen_fn(host["population"])
                 t0 = time.perf_counter()
                 state, pop, fit, summ = gen(state, self.key(host["restart"], host["gen_in_restart"]))
                 fit = np.asarray(jax.block_until_ready(fit))
                 wall = time.perf_counter() - t0
-                stats = self._stats(g + 1, host, state, pop, fit, summ, wall)
-                host["generation"] = g + 1
-                host["gen_in_restart"] += 1
-                host["wall_s"] += wall
-                with log_path.open("a") as f:
-                    f.write(json.dumps(dataclasses.asdict(stats)) + "\n")
+                state, stats = self.record(host, state, pop, fit, summ, wall, total)
                 bar.update(stats, host["best_cost"])
-                self._maybe_restart(host, state, stats)
-                if host.pop("_reset", False):
-                    state = self.init_state(host["population"], host["restart"], jnp.asarray(host["best_params"]))
-                if host["generation"] % o.checkpoint_every == 0 or host["generation"] == total:
-                    self.save_checkpoint(host, state)
                 done_here += 1
                 if stop_after is not None and done_here >= stop_after:
                     break
         finally:
             bar.close()
         if host["generation"] >= total:
+            if not finish:
+                return {"generations": host["generation"], "finished": False}
             return self.finish(host, state)
         return {"interrupted_at": host["generation"]}
 
@@ -291,22 +362,24 @@ class Optimizer:
         rounding differs with the batch shape and the dynamics are chaotic); selecting by the single-world
         evaluation makes the shipped numbers reproducible by the user's own command.
         """
-        o = self.cfg.optimizer
-        fn = self.rollout.make_batch_fn()
+        o, e = self.cfg.optimizer, self.cfg.evaluation
+        rollout = self.final_rollout()
+        fn = rollout.make_batch_fn()
         cands = [("best_so_far", host["best_params"]), ("mean", host.get("mean"))]
         cands += [(f"last_generation_{i}", p) for i, p in enumerate(host.get("top_params", []))]
         if state is not None and o.final_samples > 0:
-            strat, sparams, _ = self.gen_fn(host["population"])
+            strat, sparams = self.strategy(host["population"])
             for k in range(o.final_samples):
                 pop, _ = strat.ask(jax.random.key(1000 + k), state, sparams)
-                cands += [(f"sample{k}_{i}", p) for i, p in enumerate(np.asarray(prm.clip_raw(pop)))]
+                pop = np.asarray(prm.clip_raw(as_raw(pop, self.asym))).reshape(pop.shape)
+                cands += [(f"sample{k}_{i}", p) for i, p in enumerate(pop)]
         rows, scored = [], []
         for name, p in cands:
             if p is None:
                 continue
-            raw = np.asarray(p, np.float32)
-            s = evaluate_raw(self.rollout, raw, fn)
-            c = float(cost_eqn1(jax.tree.map(jnp.asarray, s), self.v_tgt))
+            raw = as_raw(np.asarray(p, np.float32), self.asym)
+            s = evaluate_raw(rollout, raw, fn)
+            c = float(cost_for(e.cost, jax.tree.map(jnp.asarray, s), self.v_tgt, e.yaw_weight))
             ok = bool(s.steady) and abs(float(s.speed) - self.v_tgt) <= o.final_speed_tol
             rows.append({"candidate": name, "cost": c, "steady": bool(s.steady), "fell": bool(s.fell),
                          "speed_mps": float(s.speed), "within_speed_tol": ok})
@@ -314,14 +387,23 @@ class Optimizer:
         _, raw, s, name = min(scored, key=lambda t: t[0])
         return raw, s, name, rows
 
+    def final_rollout(self) -> Rollout:
+        """The rollout ``reflexjax evaluate`` builds for this config (the run's own, not a sweep's)."""
+        if not self.shared:
+            return self.rollout
+        if getattr(self, "_final", None) is None:
+            self._final = build_rollout(self.cfg)
+        return self._final
+
     def finish(self, host: dict[str, Any], state=None) -> dict[str, Any]:
+        e = self.cfg.evaluation
         best, s, chosen, rows = self.select_final(host, state)
         meta = {"source": "reflexjax optimize", "config_file": self.cfg.source, "generations": host["generation"],
-                "cost": float(cost_eqn1(jax.tree.map(jnp.asarray, s), self.v_tgt)), "candidate": chosen,
-                "config": self.cfg.to_dict()}
+                "cost": float(cost_for(e.cost, jax.tree.map(jnp.asarray, s), self.v_tgt, e.yaw_weight)),
+                "candidate": chosen, "config": self.cfg.to_dict()}
         prm.save_json(self.out / "best_params.json", best, meta=meta)
         summary = {
-            **summary_dict(s, self.v_tgt),
+            **summary_dict(s, self.v_tgt, e.cost, e.yaw_weight),
             "metabolic_model": self.cfg.evaluation.metabolic,
             "generations": host["generation"], "population": self.cfg.optimizer.population,
             "strategy": self.cfg.optimizer.strategy, "restarts": host["restart"],
@@ -344,9 +426,11 @@ def evaluate_raw(rollout: Rollout, raw: np.ndarray | jax.Array, fn=None) -> Summ
     return jax.tree.map(lambda a: np.asarray(a)[0], s)
 
 
-def summary_dict(s: Summary, v_tgt: float) -> dict[str, Any]:
+def summary_dict(s: Summary, v_tgt: float, cost_kind: str = "eqn1", yaw_weight: float = 0.0) -> dict[str, Any]:
     """The JSON record of one evaluation (``reflexjax evaluate --json``)."""
-    cost = float(cost_eqn1(jax.tree.map(jnp.asarray, s), v_tgt))
+    cost = float(cost_for(cost_kind, jax.tree.map(jnp.asarray, s), v_tgt, yaw_weight))
+    yaw_rate = float(np.asarray(s.yaw_rate))
+    speed = float(np.asarray(s.speed))
 
     f = lambda x: nan_safe(float(np.asarray(x)))
 
@@ -356,6 +440,8 @@ def summary_dict(s: Summary, v_tgt: float) -> dict[str, Any]:
         "steps": int(s.steps), "speed_mps": f(s.speed), "v_avg_mps": [f(v) for v in np.asarray(s.v_avg)],
         "cost_of_transport": f(s.cost_of_transport), "cot_total": f(s.cot_total), "energy_J": f(s.energy),
         "d_steady_m": f(s.d_steady), "cost": cost, "cost_branch": _branch_name(cost), "v_tgt": v_tgt,
+        "yaw_rate_rad_s": f(yaw_rate), "heading_change_deg": f(np.degrees(np.asarray(s.heading_change))),
+        "turn_radius_m": (nan_safe(speed / abs(yaw_rate)) if bool(s.steady) and abs(yaw_rate) > 1e-3 else None),
     }
 
 

@@ -21,8 +21,10 @@ from mujoco import mjx
 from reflexjax import delay as dl
 from reflexjax import muscle as mus
 from reflexjax import params as prm
+from reflexjax import scenario as scn_mod
 from reflexjax import spinal as sp
 from reflexjax import supraspinal as ss
+from reflexjax import terrain as tr
 from reflexjax.body import Body, InitialCondition, generalized_force, initial_qpos_qvel, soft_limit_torque
 from reflexjax.metabolic import MODELS as METABOLIC_MODELS
 from reflexjax.sensors import Sensors, filter_load, read_sensors
@@ -55,7 +57,7 @@ class Metrics:
     """Per-world accumulators (spec §7)."""
 
     alive: jax.Array  # bool
-    diverged: jax.Array  # bool: the state became non-finite or non-physical (counts as a fall, distance 0)
+    diverged: jax.Array  # bool: non-finite or non-physical state (a fall; distance up to the last good state)
     fall_step: jax.Array  # int32, step index of the fall (−1 if none)
     steps: jax.Array  # int32, steps simulated while alive
     xy0: jax.Array  # (2,) whole-body CoM at the start
@@ -71,6 +73,9 @@ class Metrics:
     td_xy: jax.Array  # (N_RING, 2) whole-body CoM at them
     td_E: jax.Array  # (N_RING,) metabolic energy at them
     td_leg: jax.Array  # (N_RING,) int32 leg that touched down
+    yaw: jax.Array  # unwrapped trunk heading (rad)
+    yaw0: jax.Array  # heading at the start
+    td_yaw: jax.Array  # (N_RING,) unwrapped heading at the touch-downs
 
 
 @struct.dataclass
@@ -105,6 +110,8 @@ class Summary:
     cot_total: jax.Array  # J/(kg m) over the whole run
     energy: jax.Array  # J
     d_steady: jax.Array  # mean landmark-distance sum of the last six steps (m)
+    yaw_rate: jax.Array  # rad/s, heading change over the last six steady steps (left turn > 0; 0 if unsteady)
+    heading_change: jax.Array  # rad, total heading change over the run
     steps_executed: jax.Array  # control steps the batched call computed for this world (alive or not)
 
 
@@ -167,7 +174,8 @@ def _heading_landmarks(s: Sensors, leg: jax.Array) -> jax.Array:
 class Rollout:
     """Compiled-once rollout functions for one body and one static configuration."""
 
-    def __init__(self, body: Body, cfg: RolloutConfig, ic: InitialCondition | None = None):
+    def __init__(self, body: Body, cfg: RolloutConfig, ic: InitialCondition | None = None,
+                 terrain: tr.TerrainCfg | None = None, n_tiles: int = 1):
         if cfg.metabolic not in METABOLIC_MODELS:
             from reflexjax.errors import UserError
 
@@ -185,6 +193,19 @@ class Rollout:
         self.qvel0 = jnp.asarray(v0, jnp.float32)
         self.metabolic = METABOLIC_MODELS[cfg.metabolic]
         self.mass = body.mass
+        self.terrain = terrain or tr.TerrainCfg()
+        self.has_tiles = len(body.tile_ids) > 0
+        self.n_obstacles = len(body.obstacle_ids)
+        if self.terrain.uses_tiles and not self.has_tiles:
+            raise ValueError("stairs and rough ground need a body with terrain tiles (load_body(..., tiles=True))")
+        self.n_tiles = n_tiles if self.has_tiles else 1
+        if self.has_tiles:
+            self.n_tiles = max(self.n_tiles, self.terrain.n_tiles(), 2)
+
+    def scenario(self, terrain: tr.TerrainCfg | None = None, v0_offset: float = 0.0, seed: int | None = None,
+                 rough_height: float | None = None) -> scn_mod.Scenario:
+        """An unbatched scenario on ``terrain`` (default: this rollout's) that fits this rollout's body."""
+        return scn_mod.make(terrain or self.terrain, v0_offset, self.n_tiles, self.n_obstacles, seed, rough_height)
 
     # -- initial state ---------------------------------------------------------------------------------
     def init(self, raw: jax.Array, qpos0: jax.Array | None = None, qvel0: jax.Array | None = None
@@ -211,6 +232,7 @@ class Rollout:
             last_lm=jnp.zeros((10, 3)), steady_count=jnp.array(0, jnp.int32),
             dist_ring=jnp.full((self.cfg.steady_steps,), 10.0), td_t=jnp.zeros(N_RING),
             td_xy=jnp.zeros((N_RING, 2)), td_E=jnp.zeros(N_RING), td_leg=jnp.zeros(N_RING, jnp.int32),
+            yaw=s.yaw, yaw0=s.yaw, td_yaw=jnp.zeros(N_RING),
         )
         return RolloutState(
             data=d, muscle=mstate, mus_sig=lmtu_sig, spinal=sp.init_spinal_state(),
@@ -220,10 +242,33 @@ class Rollout:
         )
 
     # -- one step --------------------------------------------------------------------------------------
-    def step(self, st: RolloutState, ctrl: prm.Control, offset: sp.Afferent | None = None,
-             ) -> tuple[RolloutState, tuple]:
-        """Advance one world by one control step; returns the new state and step outputs."""
+    def step(self, st: RolloutState, ctrl: prm.Control, scn: scn_mod.Scenario | None = None,
+             offset: sp.Afferent | None = None) -> tuple[RolloutState, tuple]:
+        """Advance one world by one control step; returns the new state and step outputs.
+
+        ``scn`` sets gravity, the heightfield, a pelvis push and an epidural pulse for this world (the
+        default scenario if None); ``offset`` is an extra afferent offset applied at every step.
+        """
         cfg, sl, dt, body = self.cfg, self.sl, self.dt, self.body
+        scn = self.scenario() if scn is None else scn
+        time_now = st.t.astype(jnp.float32) * dt
+        model = body.mjx_model
+        model = model.replace(opt=model.opt.replace(gravity=scn.gravity))
+        gpos, gsize = model.geom_pos, model.geom_size
+        if self.has_tiles:  # the three tiles under and around each foot (terrain.tile_boxes)
+            x_feet = st.data.geom_xpos[jnp.asarray(body.contact_geoms)][..., 0].mean(axis=-1)  # (2,)
+            for leg in range(2):
+                p, z = tr.tile_boxes(scn.tile_x, scn.tile_h, x_feet[leg])
+                ids = jnp.asarray(body.tile_ids[leg])
+                gpos, gsize = gpos.at[ids].set(p), gsize.at[ids].set(z)
+        if self.n_obstacles:
+            ids = jnp.asarray(body.obstacle_ids)
+            gpos, gsize = gpos.at[ids].set(scn.obs_pos), gsize.at[ids].set(scn.obs_size)
+        if self.has_tiles or self.n_obstacles:
+            model = model.replace(geom_pos=gpos, geom_size=gsize)
+        stim_on = (time_now >= scn.stim_t0) & (time_now < scn.stim_t1)
+        pulse = jax.tree.map(lambda a: jnp.where(stim_on, a, jnp.zeros_like(a)), scn.stim)
+        offset = pulse if offset is None else jax.tree.map(jnp.add, offset, pulse)
         s = read_sensors(body, st.data, cfg.hip_load)
         load_f = filter_load(st.load_f, s.load, dt)
         alpha_s, alpha_f = ss.leg_angles(s.phi)
@@ -253,8 +298,14 @@ class Rollout:
         stim_d = stim_d.reshape(2, 11)
         mstate, mout = mus.step(st.muscle, stim_d, s.phi, s.dphi, dt, cfg.muscle_substeps)
         tau = mout.torque + soft_limit_torque(s.phi, s.dphi)
-        d = st.data.replace(qfrc_applied=generalized_force(body, tau))
-        d = mjx.step(body.mjx_model, d)
+        push_on = (time_now >= scn.push_t0) & (time_now < scn.push_t1)
+        # the push acts at the pelvis (trunk frame origin, hip height); MuJoCo applies xfrc at the body CoM,
+        # so add the moment (pelvis − CoM) × F
+        f_push = jnp.where(push_on, scn.push_force, 0.0)
+        lever = st.data.xpos[body.trunk_id] - st.data.xipos[body.trunk_id]
+        xfrc = st.data.xfrc_applied.at[body.trunk_id].set(jnp.concatenate([f_push, jnp.cross(lever, f_push)]))
+        d = st.data.replace(qfrc_applied=generalized_force(body, tau), xfrc_applied=xfrc)
+        d = mjx.step(model, d)
         mus_sig = jnp.stack([mout.lce_norm, mout.vce_norm, mout.F_norm])
         power = jnp.sum(self.metabolic(mout, stim_d))
         power = jnp.where(jnp.isfinite(power), power, 0.0)
@@ -262,10 +313,14 @@ class Rollout:
         # fall and divergence checks on the new state
         new_ok = (jnp.all(jnp.isfinite(d.qpos)) & jnp.all(jnp.isfinite(d.qvel))
                   & jnp.all(jnp.isfinite(mstate.lce)) & jnp.all(jnp.isfinite(mstate.A)))
-        upright = (s.trunk_com[2] > cfg.fall_height) & jnp.all(s.landmarks[:, :2, 2] > 0.0)
+        # the trunk's height counts above the mean ground under the two ankles (on stairs the ground under
+        # the trunk itself is a step ahead of the stance foot); hip and knee must stay above their ground
+        g_trunk = jnp.mean(tr.ground_height(scn.tile_x, scn.tile_h, s.landmarks[:, 2, 0]))
+        g_lm = tr.ground_height(scn.tile_x, scn.tile_h, s.landmarks[:, :2, 0])
+        upright = (s.trunk_com[2] - g_trunk > cfg.fall_height) & jnp.all(s.landmarks[:, :2, 2] - g_lm > -0.02)
         # a non-finite state, or one no walker can reach (trunk faster than MAX_SPEED, or far above the
-        # ground), is a diverged simulation: it ends like a fall but earns no distance
-        physical = (jnp.linalg.norm(s.trunk_vel) < MAX_SPEED) & (s.trunk_com[2] < 3.0)
+        # ground), is a diverged simulation: it ends like a fall at its last good state
+        physical = (jnp.linalg.norm(s.trunk_vel) < MAX_SPEED) & (s.trunk_com[2] - g_trunk < 3.0)
         ok = new_ok & s.finite & physical
         alive_next = st.metrics.alive & ok & upright
         met = met.replace(alive=alive_next, diverged=st.metrics.diverged | (st.metrics.alive & ~ok),
@@ -294,6 +349,7 @@ class Rollout:
         steady_step = dist < cfg.steady_tol
         k = jnp.mod(m.n_td, N_RING)
         xy = s.body_com[:2]
+        yaw = m.yaw + jnp.mod(s.yaw - m.yaw + jnp.pi, 2 * jnp.pi) - jnp.pi  # unwrapped heading
 
         def on_td(m: Metrics) -> Metrics:
             return m.replace(
@@ -301,13 +357,13 @@ class Rollout:
                 steady_count=jnp.where(steady_step, m.steady_count + 1, 0),
                 dist_ring=jnp.roll(m.dist_ring, 1).at[0].set(jnp.minimum(dist, 100.0)),
                 td_t=m.td_t.at[k].set(time), td_xy=m.td_xy.at[k].set(xy), td_E=m.td_E.at[k].set(energy),
-                td_leg=m.td_leg.at[k].set(leg),
+                td_leg=m.td_leg.at[k].set(leg), td_yaw=m.td_yaw.at[k].set(yaw),
             )
 
         m2 = jax.tree.map(lambda a, b: jnp.where(td, a, b), on_td(m), m)
         air = jnp.where(s.contact > 0, 0.0, m.air_time + dt)
         return m2.replace(energy=energy, prev_contact=s.contact, air_time=air, xy=xy,
-                          steps=m.steps + 1)
+                          steps=m.steps + 1, yaw=yaw)
 
     # -- summaries --------------------------------------------------------------------------------------
     def summarize(self, m: Metrics, executed: jax.Array | None = None) -> Summary:
@@ -315,7 +371,8 @@ class Rollout:
         cfg, dt = self.cfg, self.dt
         fell = ~m.alive
         duration = m.steps.astype(jnp.float32) * dt
-        distance = jnp.where(m.diverged, 0.0, m.xy[0] - m.xy0[0])
+        # a diverged world keeps the distance of its last good (finite, physical) state: metrics freeze there
+        distance = m.xy[0] - m.xy0[0]
         last = jnp.mod(m.n_td - 1, N_RING)
         first = jnp.mod(m.n_td - 1 - cfg.steady_steps, N_RING)
         dT = m.td_t[last] - m.td_t[first]
@@ -330,40 +387,66 @@ class Rollout:
         cot_total = jnp.where(jnp.abs(distance) > 0.5, m.energy / (self.mass * jnp.maximum(jnp.abs(distance), 1e-3)),
                               jnp.nan)
         speed = jnp.where(steady, jnp.linalg.norm(v_avg), distance / jnp.maximum(duration, dt))
+        yaw_rate = jnp.where(steady, (m.td_yaw[last] - m.td_yaw[first]) / jnp.maximum(dT, 1e-6), 0.0)
         return Summary(
             fell=fell, diverged=m.diverged, fall_time=jnp.where(fell, duration, cfg.duration), duration=duration,
             distance=distance,
             steady=steady, steps=m.n_td, v_avg=v_avg, speed=speed,
             cost_of_transport=jnp.where(steady, cot_steady, cot_total), cot_total=cot_total, energy=m.energy,
-            d_steady=jnp.mean(m.dist_ring),
+            d_steady=jnp.mean(m.dist_ring), yaw_rate=yaw_rate, heading_change=m.yaw - m.yaw0,
             steps_executed=m.steps if executed is None else executed,
         )
 
     # -- batched evaluation ---------------------------------------------------------------------------
-    def make_batch_fn(self, speed_offsets: tuple[float, ...] = (0.0,)) -> Callable[[jax.Array], Summary]:
-        """``raw (B, 82|2×82) -> Summary (B·S,)``: one jitted call for a whole population (or sweep).
+    def make_world_fn(self, devices: int = 1) -> Callable[[jax.Array, scn_mod.Scenario], Summary]:
+        """``(raw (N, 82|2×82), scn (N,)) -> Summary (N,)``: one jitted call for N independent worlds.
 
-        Each parameter set is evaluated in S = len(speed_offsets) scenarios whose initial forward speed is
-        the configured one plus an offset (m/s); worlds are ordered individual-major (b·S + s).
+        Every world has its own parameters and scenario; the call runs in chunks of ``cfg.chunk`` s and
+        stops early once every world has fallen. With ``devices`` > 1 the world axis is sharded over a
+        1-D mesh of the first ``devices`` JAX devices (``jax.shard_map``; N is padded to a multiple with
+        copies of world 0, which are dropped again); each device stops early on its own worlds.
         """
+        local = self._local_world_fn()
+        if devices <= 1:
+            return jax.jit(local)
+        devs = jax.devices()
+        if devices > len(devs):
+            from reflexjax.errors import UserError
+
+            raise UserError(f"--devices {devices}: only {len(devs)} JAX device(s) visible ({devs[0].platform})")
+        from jax.sharding import Mesh, PartitionSpec
+
+        mesh = Mesh(np.asarray(devs[:devices]), ("world",))
+        spec = PartitionSpec("world")
+        sharded = jax.shard_map(local, mesh=mesh, in_specs=(spec, spec), out_specs=spec, check_vma=False)
+
+        def run(raw: jax.Array, scn: scn_mod.Scenario) -> Summary:
+            n = raw.shape[0]
+            pad = (-n) % devices
+            if pad:
+                fill = lambda a: jnp.concatenate([a, jnp.repeat(a[:1], pad, axis=0)])
+                raw, scn = fill(raw), jax.tree.map(fill, scn)
+            out = sharded(raw, scn)
+            return jax.tree.map(lambda a: a[:n], out)
+
+        return jax.jit(run)
+
+    def _local_world_fn(self) -> Callable[[jax.Array, scn_mod.Scenario], Summary]:
         n_chunks = int(math.ceil(self.n_steps / self.chunk_steps))
         chunk = self.chunk_steps
-        vstep = jax.vmap(lambda s, c: self.step(s, c)[0])
-        offsets = jnp.asarray(speed_offsets, jnp.float32)
-        n_scen = len(speed_offsets)
+        vstep = jax.vmap(lambda s, c, e: self.step(s, c, e)[0])
 
-        def run(raw: jax.Array) -> Summary:
-            raw = jnp.repeat(raw, n_scen, axis=0)
+        def run(raw: jax.Array, scn: scn_mod.Scenario) -> Summary:
             ctrls = jax.vmap(prm.to_control)(raw)
             n = raw.shape[0]
             qvel0 = jnp.broadcast_to(self.qvel0, (n, self.qvel0.shape[0]))
-            qvel0 = qvel0.at[:, 0].add(jnp.tile(offsets, n // n_scen))
+            qvel0 = qvel0.at[:, 0].add(scn.v0_offset)
             qpos0 = jnp.broadcast_to(self.qpos0, (n, self.qpos0.shape[0]))
             st = jax.vmap(self.init)(raw, qpos0, qvel0)
 
             def body_fn(carry):
                 st, k = carry
-                st = jax.lax.scan(lambda s, _: (vstep(s, ctrls), None), st, None, length=chunk)[0]
+                st = jax.lax.scan(lambda s, _: (vstep(s, ctrls, scn), None), st, None, length=chunk)[0]
                 return st, k + 1
 
             def cond(carry):
@@ -375,18 +458,40 @@ class Rollout:
             met = st.metrics.replace(steps=jnp.minimum(st.metrics.steps, self.n_steps))
             return jax.vmap(self.summarize)(met, st.t)
 
+        return run
+
+    def default_scenarios(self, speed_offsets: tuple[float, ...] = (0.0,)) -> scn_mod.Scenario:
+        """The (S,) scenarios of this rollout's terrain at initial-speed offsets (rough: seed + k)."""
+        return scn_mod.for_config(self.terrain, speed_offsets, self.n_tiles, self.n_obstacles)
+
+    def make_batch_fn(self, speed_offsets: tuple[float, ...] = (0.0,),
+                      scenarios: scn_mod.Scenario | None = None) -> Callable[[jax.Array], Summary]:
+        """``raw (B, 82|2×82) -> Summary (B·S,)``: one jitted call for a whole population.
+
+        Each parameter set is evaluated in S scenarios (``scenarios`` (S,), else this rollout's terrain at
+        the initial-speed offsets); worlds are ordered individual-major (b·S + s).
+        """
+        scns = self.default_scenarios(speed_offsets) if scenarios is None else scenarios
+        n_scen = int(jax.tree.leaves(scns)[0].shape[0])
+        world = self.make_world_fn()
+
+        def run(raw: jax.Array) -> Summary:
+            return world(jnp.repeat(raw, n_scen, axis=0), scn_mod.tile(scns, raw.shape[0]))
+
         return jax.jit(run)
 
-    def make_trace_fn(self, every: int) -> Callable[[jax.Array], tuple[Summary, Trace]]:
+    def make_trace_fn(self, every: int, scn: scn_mod.Scenario | None = None
+                      ) -> Callable[[jax.Array], tuple[Summary, Trace]]:
         """``raw (82,) -> (Summary, Trace)`` for one world, recording every ``every`` steps."""
         n_rec = self.n_steps // every
+        scn = self.scenario() if scn is None else scn
 
         def run(raw: jax.Array):
             ctrl = prm.to_control(raw)
             st = self.init(raw)
 
             def inner(s, _):
-                s2, (sens, mout, out, stim_d) = self.step(s, ctrl)
+                s2, (sens, mout, out, stim_d) = self.step(s, ctrl, scn)
                 return s2, (sens, mout, out, stim_d)
 
             def outer(s, _):

@@ -51,7 +51,7 @@ def test_nan_world_falls_and_poisons_nothing(batch_result):
 def _summary(**kw) -> Summary:
     base = dict(fell=False, diverged=False, fall_time=20.0, duration=20.0, distance=24.0, steady=True, steps=30,
                 v_avg=np.array([1.2, 0.0]), speed=1.2, cost_of_transport=5.0, cot_total=5.0, energy=1.0,
-                d_steady=0.05, steps_executed=1)
+                d_steady=0.05, yaw_rate=0.0, heading_change=0.0, steps_executed=1)
     base.update(kw)
     return Summary(**{k: jnp.asarray(v) for k, v in base.items()})
 

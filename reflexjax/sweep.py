@@ -1,0 +1,272 @@
+"""Sweeps: several optimisation runs (behaviours, targets, seeds) in one batched call per generation.
+
+A sweep file lists runs, each an ordinary experiment config::
+
+    [sweep]
+    out = "results/sweep_speeds"      # relative to the sweep file; one sub-directory per run
+    [[runs]]
+    name = "walk_0p8"
+    config = "walk_0p8.toml"          # relative to the sweep file
+    seed = 3                          # optional overrides: seed, generations, population
+
+Every generation asks each active run's CMA-ES for its population, concatenates all worlds
+(Σ runs × population × scenarios) into **one** call of the shared rollout, splits the summaries and
+tells each run its own costs. Each run keeps its own strategy state, checkpoints, ``log.jsonl`` and
+result exactly like ``reflexjax optimize`` (same keys, so a run's samples are those of the single run);
+``--resume`` resumes each run from its own last checkpoint. A run whose worlds all diverge only gets
+worst costs; a run that raises on the host side is marked failed and the others go on.
+
+Runs must agree on everything that is compiled (body, time step, muscle sub-steps, duration, chunk,
+M4 wiring, metabolic model, fall height, initial posture); the initial speed may differ (it enters as
+a per-world offset), and so may terrains (the shared body holds the most tiles and obstacles of any run).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import sys
+import time
+import tomllib
+import traceback
+from pathlib import Path
+from typing import Any
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from reflexjax import config as cfgmod
+from reflexjax import params as prm
+from reflexjax import scenario as scn_mod
+from reflexjax.errors import UserError
+from reflexjax.optimize import Optimizer, build_rollout, device_name, rollout_config
+
+RUN_KEYS = {"name", "config", "seed", "generations", "population"}
+SWEEP_KEYS = {"out", "generations"}
+OVERRIDE_SECTIONS = {"run", "body", "initial", "controller", "evaluation", "optimizer"}
+
+
+@dataclasses.dataclass(frozen=True)
+class SweepRun:
+    name: str
+    cfg: cfgmod.Config
+    generations: int
+
+
+def load_sweep(path: str | Path) -> tuple[list[SweepRun], Path]:
+    """Parse and validate a sweep file; returns the runs and the output directory."""
+    p = Path(path)
+    if not p.is_file():
+        raise UserError(f"sweep file not found: {p}")
+    try:
+        data = tomllib.loads(p.read_text())
+    except tomllib.TOMLDecodeError as err:
+        raise UserError(f"{p}: invalid TOML ({err})") from None
+    for k in data:
+        if k not in ("sweep", "runs", "overrides"):
+            raise UserError(f"{p}: unknown section [{k}] (a sweep has [sweep], [overrides.*] and [[runs]])")
+    overrides = data.get("overrides", {})
+    for sec, body in overrides.items():
+        if sec not in OVERRIDE_SECTIONS or not isinstance(body, dict):
+            raise UserError(f"{p}: [overrides.{sec}]: not a config section (allowed: {sorted(OVERRIDE_SECTIONS)})")
+    head = data.get("sweep", {})
+    for k in head:
+        if k not in SWEEP_KEYS:
+            raise UserError(f"{p}: unknown key '{k}' in [sweep] (allowed: {sorted(SWEEP_KEYS)})")
+    out = head.get("out", f"results/{p.stem}")
+    if not isinstance(out, str):
+        raise UserError(f"{p}: [sweep] out: expected a string, got {out!r}")
+    g_all = head.get("generations")
+    if g_all is not None and (isinstance(g_all, bool) or not isinstance(g_all, int) or g_all < 1):
+        raise UserError(f"{p}: [sweep] generations: expected a positive integer, got {g_all!r}")
+    runs_raw = data.get("runs", [])
+    if not isinstance(runs_raw, list) or not runs_raw:
+        raise UserError(f"{p}: a sweep needs at least one [[runs]] entry")
+    runs, names = [], set()
+    for i, r in enumerate(runs_raw):
+        where = f"{p}: [[runs]] #{i + 1}"
+        for k in r:
+            if k not in RUN_KEYS:
+                raise UserError(f"{where}: unknown key '{k}' (allowed: {sorted(RUN_KEYS)})")
+        name, conf = r.get("name"), r.get("config")
+        if not isinstance(name, str) or not name or "/" in name:
+            raise UserError(f"{where}: name must be a non-empty string without '/', got {name!r}")
+        if name in names:
+            raise UserError(f"{where}: duplicate run name {name!r}")
+        names.add(name)
+        if not isinstance(conf, str):
+            raise UserError(f"{where}: config must be a path string, got {conf!r}")
+        cfg = cfgmod.load_config(cfgmod.resolve(conf, p.parent))
+        for sec, body in overrides.items():  # every run's config, then the sweep's overrides, then the run's
+            merged = {s_: dict(v) for s_, v in _as_data(cfg).items()}
+            merged.setdefault(sec, {}).update(body)
+            # the source stays the run's config file: relative paths in it (init_params) resolve from there
+            cfg = cfgmod.from_dict(merged, source=cfg.source, base_dir=Path(cfg.source).parent)
+        for key, sec in (("seed", "run"), ("population", "optimizer"), ("generations", "optimizer")):
+            if key in r:
+                v = r[key]
+                if isinstance(v, bool) or not isinstance(v, int):
+                    raise UserError(f"{where}: {key} must be an integer, got {v!r}")
+                cfg = cfgmod.override(cfg, sec, **{key: v})
+        gens = int(g_all if g_all is not None and "generations" not in r else cfg.optimizer.generations)
+        runs.append(SweepRun(name, cfg, gens))
+    _check_compatible(runs, p)
+    return runs, cfgmod.resolve(out, p.parent)
+
+
+def _as_data(cfg: cfgmod.Config) -> dict[str, dict[str, Any]]:
+    d = cfg.to_dict()
+    return {k: {kk: (list(vv) if isinstance(vv, tuple) else vv) for kk, vv in v.items()} for k, v in d.items()}
+
+
+def _compiled_part(cfg: cfgmod.Config) -> dict[str, Any]:
+    ic = dataclasses.asdict(cfg.initial)
+    ic.pop("speed")
+    return {"body": dataclasses.asdict(cfg.body), "rollout": dataclasses.asdict(rollout_config(cfg)),
+            "initial (except speed)": ic, "run": {"devices": cfg.run.devices}}
+
+
+def _check_compatible(runs: list[SweepRun], p: Path) -> None:
+    ref = _compiled_part(runs[0].cfg)
+    for r in runs[1:]:
+        cur = _compiled_part(r.cfg)
+        for sec, vals in ref.items():
+            for k, v in vals.items():
+                if cur[sec][k] != v:
+                    raise UserError(f"{p}: run {r.name!r} differs from {runs[0].name!r} in {sec} {k} "
+                                    f"({cur[sec][k]!r} vs {v!r}); runs of one sweep share one compiled rollout")
+
+
+class Sweep:
+    """Runs × populations evaluated together; each run an :class:`Optimizer` over a shared rollout."""
+
+    def __init__(self, runs: list[SweepRun], out: Path):
+        from reflexjax.optimize import output_dir
+
+        self.runs, self.out = runs, output_dir(Path(out))
+        n_tiles = max((r.cfg.terrain.n_tiles() for r in runs if r.cfg.terrain.uses_tiles), default=1)
+        n_obs = max((len(r.cfg.terrain.obstacle_x) for r in runs if r.cfg.terrain.kind == "obstacles"), default=0)
+        base = runs[0].cfg
+        self.rollout = build_rollout(base, n_tiles=n_tiles, n_obstacles=n_obs)
+        self.world = self.rollout.make_world_fn(base.run.devices)
+        self.opts = [Optimizer(r.cfg, self.out / r.name, self.rollout, self.world) for r in runs]
+        for o in self.opts:  # a run's own initial speed enters as a per-world offset
+            dv = o.cfg.initial.speed - base.initial.speed
+            o.scns = o.scns.replace(v0_offset=o.scns.v0_offset + dv)
+        self.asym = any(o.asym for o in self.opts)
+        self._fns: dict[tuple, Any] = {}
+
+    def _gen(self, active: tuple[tuple[int, int], ...]):
+        """The jitted generation of the active runs ``((run, population), ...)``."""
+        if active in self._fns:
+            return self._fns[active]
+        opts = self.opts
+
+        def generation(states, keys):
+            pops, tells, raws, scns, new_states = [], [], [], [], []
+            for (i, pop_n), st, k in zip(active, states, keys, strict=True):
+                k_tell, pop, st = opts[i].ask(pop_n, st, k)
+                raw, scn = opts[i].worlds(pop)
+                if self.asym and raw.ndim == 2:
+                    raw = jnp.broadcast_to(raw[:, None, :], (raw.shape[0], 2, raw.shape[1]))
+                pops.append(pop), tells.append(k_tell), raws.append(raw), scns.append(scn), new_states.append(st)
+            summ = self.world(jnp.concatenate(raws), jax.tree.map(lambda *a: jnp.concatenate(a), *scns))
+            out_states, fits, summs, k0 = [], [], [], 0
+            for (i, pop_n), st, k_tell, pop, raw in zip(active, new_states, tells, pops, raws, strict=True):
+                n = raw.shape[0]
+                part = jax.tree.map(lambda a, k0=k0, n=n: a[k0:k0 + n], summ)
+                fit, part = opts[i].score(part)
+                out_states.append(opts[i].tell(pop_n, k_tell, pop, fit, st))
+                fits.append(fit), summs.append(part)
+                k0 += n
+            return tuple(out_states), tuple(pops), tuple(fits), tuple(summs)
+
+        fn = jax.jit(generation)
+        self._fns[active] = fn
+        return fn
+
+    def run(self, resume: bool = False, finish: bool = True, progress_every: int = 1,  # noqa: C901
+            stop_after: int | None = None, time_limit: float | None = None) -> dict[str, Any]:
+        """Run every run to its generation count (or resume each); returns the sweep summary.
+
+        ``time_limit`` (s) stops after the first generation that ends past it, checkpointing every run
+        (continue with ``resume=True``)."""
+        self.out.mkdir(parents=True, exist_ok=True)
+        hosts, states, status = [], [], {}
+        for r, o in zip(self.runs, self.opts, strict=True):
+            h, s = o.start(resume)
+            hosts.append(h), states.append(s)
+            status[r.name] = "running"
+        t_start = time.perf_counter()
+        gen_walls: list[float] = []
+        done_here = 0
+        while True:
+            active = tuple((i, hosts[i]["population"]) for i, r in enumerate(self.runs)
+                           if status[r.name] == "running" and hosts[i]["generation"] < r.generations)
+            if not active:
+                break
+            fn = self._gen(active)
+            keys = tuple(self.opts[i].key(hosts[i]["restart"], hosts[i]["gen_in_restart"]) for i, _ in active)
+            t0 = time.perf_counter()
+            new_states, pops, fits, summs = fn(tuple(states[i] for i, _ in active), keys)
+            jax.block_until_ready(fits)
+            wall = time.perf_counter() - t0
+            gen_walls.append(wall)
+            line = []
+            for (i, _), st, pop, fit, summ in zip(active, new_states, pops, fits, summs, strict=True):
+                name = self.runs[i].name
+                try:
+                    states[i], stats = self.opts[i].record(hosts[i], st, pop, fit, summ, wall,
+                                                           self.runs[i].generations)
+                    line.append(f"{name} {stats.best:.4g}/{stats.steady}s")
+                except Exception as err:  # a host-side failure of one run never stops the others
+                    status[name] = f"failed: {type(err).__name__}: {err}"
+                    (self.out / name).mkdir(parents=True, exist_ok=True)
+                    (self.out / name / "error.txt").write_text(traceback.format_exc())
+            n_worlds = sum(p * self.opts[i].n_scen for i, p in active)
+            if len(gen_walls) % progress_every == 0:
+                print(f"sweep gen {max(hosts[i]['generation'] for i, _ in active)} worlds {n_worlds} "
+                      f"wall {wall:.2f}s | " + " | ".join(line), file=sys.stderr, flush=True)
+            done_here += 1
+            if stop_after is not None and done_here >= stop_after:
+                break
+            if time_limit is not None and time.perf_counter() - t_start > time_limit:
+                for (i, _) in active:
+                    if status[self.runs[i].name] == "running":
+                        self.opts[i].save_checkpoint(hosts[i], states[i])
+                break
+        results = {}
+        for r, o, h, s in zip(self.runs, self.opts, hosts, states, strict=True):
+            if status[r.name] != "running":
+                results[r.name] = {"status": status[r.name]}
+                continue
+            if h["generation"] < r.generations:
+                results[r.name] = {"status": "interrupted", "generation": h["generation"]}
+                continue
+            if not finish:
+                results[r.name] = {"status": "optimised (final selection pending: rerun with --resume)",
+                                   "generation": h["generation"]}
+                continue
+            try:
+                summ = o.finish(h, s)
+                results[r.name] = {"status": "done", **{k: summ.get(k) for k in (
+                    "fell", "steady", "speed_mps", "distance_m", "cost_of_transport", "turn_radius_m", "cost",
+                    "generations", "population")}}
+            except Exception as err:
+                results[r.name] = {"status": f"failed in final selection: {type(err).__name__}: {err}"}
+        summary = {"runs": results, "device": device_name(), "generation_calls": len(gen_walls),
+                   "median_generation_s": float(np.median(gen_walls)) if gen_walls else None,
+                   "generation_wall_s": float(np.sum(gen_walls)), "total_wall_s": time.perf_counter() - t_start,
+                   "worlds_per_generation": int(sum(r.cfg.optimizer.population * r.cfg.evaluation.scenarios
+                                                    for r in self.runs))}
+        (self.out / "sweep_summary.json").write_text(json.dumps(summary, indent=2))
+        return summary
+
+
+def sweep_command(path: str, resume: bool = False, finish: bool = True) -> dict[str, Any]:
+    runs, out = load_sweep(path)
+    return Sweep(runs, out).run(resume=resume, finish=finish)
+
+
+__all__ = ["Sweep", "SweepRun", "load_sweep", "sweep_command", "prm", "scn_mod"]
