@@ -28,7 +28,7 @@ from reflexjax import params as prm
 from reflexjax import scenario as scn_mod
 from reflexjax import spinal as sp
 from reflexjax import terrain as tr
-from reflexjax.errors import UserError
+from reflexjax.errors import UserError, output_folder
 
 MUSCLES = sp.MUSCLES
 MODULES = tuple(f"M{i}" for i in range(1, sp.N_MODULES + 1))
@@ -152,13 +152,7 @@ def _rollout(cfg: Any, duration: float) -> Any:
     return cached_rollout(cfg, duration)
 
 
-def _make_dir(path: str | Path) -> Path:
-    p = Path(path)
-    try:
-        p.mkdir(parents=True, exist_ok=True)
-    except OSError as err:
-        raise UserError(f"{p}: cannot create the output folder ({err.strerror or err})") from None
-    return p
+_make_dir = output_folder  # (errors.output_folder)
 
 
 def _plt():

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from pathlib import Path
+
 
 class UserError(Exception):
     """An error the user can cause (bad config, bad parameter file, missing file ...).
@@ -10,3 +12,13 @@ class UserError(Exception):
     """
 
     exit_code = 2
+
+
+def output_folder(path: str | Path) -> Path:
+    """Create ``path`` (and parents) for a command's outputs; a failure is a one-line :class:`UserError`."""
+    p = Path(path)
+    try:
+        p.mkdir(parents=True, exist_ok=True)
+    except OSError as err:
+        raise UserError(f"{p}: cannot create the output folder ({err.strerror or err})") from None
+    return p

@@ -21,7 +21,7 @@ from typing import Any
 
 import numpy as np
 
-from reflexjax.errors import UserError
+from reflexjax.errors import UserError, output_folder
 
 SAMPLE_DT = 0.005  # s between trace rows (rounded to whole control steps)
 N_POINTS = 101  # 0, 1, …, 100 % of the cycle
@@ -515,13 +515,7 @@ def write_report(out: str | Path, run: TraceRun, v_tgt: float, leg: int = 0,
     return Report(out=out, files=files, average=avg, r=r, evaluation=ev)
 
 
-def _make_dir(path: str | Path) -> Path:
-    p = Path(path)
-    try:
-        p.mkdir(parents=True, exist_ok=True)
-    except OSError as err:
-        raise UserError(f"{p}: cannot create the output folder ({err.strerror or err})") from None
-    return p
+_make_dir = output_folder  # (errors.output_folder)
 
 
 def _write_csv(path: Path, avg: CycleAverage) -> None:

@@ -31,7 +31,7 @@ import numpy as np
 from reflexjax import params as prm
 from reflexjax import scenario as sc
 from reflexjax import terrain as tr
-from reflexjax.errors import UserError
+from reflexjax.errors import UserError, output_folder
 from reflexjax.rollout import N_RING
 
 # --- the paper's numbers (spec §8, Table 1) ------------------------------------------------------------------
@@ -152,13 +152,7 @@ class _Timed:
         return out
 
 
-def _make_out(path: str | Path) -> Path:
-    p = Path(path)
-    try:
-        p.mkdir(parents=True, exist_ok=True)
-    except OSError as err:
-        raise UserError(f"{p}: cannot create the output folder ({err.strerror or err})") from None
-    return p
+_make_out = output_folder  # (errors.output_folder)
 
 
 def _fmt(v: float | None, spec: str = ".0f") -> str:
@@ -384,24 +378,12 @@ def _baseline_fn(ro: Any, settle_steps: int, max_steps: int) -> Any:
 def _continue_fn(ro: Any, n_steps: int) -> Any:
     """Jitted ``(state (unbatched), raw (N, ...), scn (N,)) -> Summary (N,)``: N worlds continued from one
     state for ``n_steps`` steps (in chunks, stopping once all fell), as ``Rollout.make_world_fn`` does."""
-    chunk = max(1, min(n_steps, ro.chunk_steps))
-    n_chunks = int(math.ceil(n_steps / chunk))
-    vstep = jax.vmap(lambda s, c, e: ro.step(s, c, e)[0])
 
     def run(st0: Any, raw: jax.Array, scn: sc.Scenario):
         n = raw.shape[0]
         ctrls = jax.vmap(prm.to_control)(raw)
         st = jax.tree.map(lambda a: jnp.broadcast_to(a, (n, *jnp.shape(a))), st0)
-
-        def body(cc):
-            s, k = cc
-            return jax.lax.scan(lambda x, _: (vstep(x, ctrls, scn), None), s, None, length=chunk)[0], k + 1
-
-        def cond(cc):
-            s, k = cc
-            return (k < n_chunks) & jnp.any(s.metrics.alive)
-
-        st, _ = jax.lax.while_loop(cond, body, (st, jnp.array(0, jnp.int32)))
+        st = ro.advance(st, ctrls, scn, n_steps)
         met = st.metrics.replace(steps=jnp.minimum(st.metrics.steps, ro.n_steps))
         return jax.vmap(ro.summarize)(met, st.t)
 

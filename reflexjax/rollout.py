@@ -431,11 +431,30 @@ class Rollout:
 
         return jax.jit(run)
 
-    def _local_world_fn(self) -> Callable[[jax.Array, scn_mod.Scenario], Summary]:
-        n_chunks = int(math.ceil(self.n_steps / self.chunk_steps))
-        chunk = self.chunk_steps
+    def advance(self, st: RolloutState, ctrls: prm.Control, scn: scn_mod.Scenario, n_steps: int) -> RolloutState:
+        """Batched worlds advanced by exactly ``n_steps`` steps: whole chunks of ``cfg.chunk`` in a
+        ``while_loop`` that stops early once every world has fallen, then the remainder. Trace in ``jit``."""
+        chunk = max(1, min(n_steps, self.chunk_steps))
+        n_full, rem = divmod(n_steps, chunk)
         vstep = jax.vmap(lambda s, c, e: self.step(s, c, e)[0])
 
+        def steps(st, length):
+            return jax.lax.scan(lambda s, _: (vstep(s, ctrls, scn), None), st, None, length=length)[0]
+
+        def body_fn(carry):
+            st, k = carry
+            return steps(st, chunk), k + 1
+
+        def cond(carry):
+            st, k = carry
+            return (k < n_full) & jnp.any(st.metrics.alive)
+
+        st = jax.lax.while_loop(cond, body_fn, (st, jnp.array(0, jnp.int32)))[0]
+        if rem:
+            st = jax.lax.cond(jnp.any(st.metrics.alive), lambda s: steps(s, rem), lambda s: s, st)
+        return st
+
+    def _local_world_fn(self) -> Callable[[jax.Array, scn_mod.Scenario], Summary]:
         def run(raw: jax.Array, scn: scn_mod.Scenario) -> Summary:
             ctrls = jax.vmap(prm.to_control)(raw)
             n = raw.shape[0]
@@ -443,20 +462,8 @@ class Rollout:
             qvel0 = qvel0.at[:, 0].add(scn.v0_offset)
             qpos0 = jnp.broadcast_to(self.qpos0, (n, self.qpos0.shape[0]))
             st = jax.vmap(self.init)(raw, qpos0, qvel0)
-
-            def body_fn(carry):
-                st, k = carry
-                st = jax.lax.scan(lambda s, _: (vstep(s, ctrls, scn), None), st, None, length=chunk)[0]
-                return st, k + 1
-
-            def cond(carry):
-                st, k = carry
-                return (k < n_chunks) & jnp.any(st.metrics.alive)
-
-            st, _ = jax.lax.while_loop(cond, body_fn, (st, jnp.array(0, jnp.int32)))
-            # steps beyond the duration (last partial chunk) are not counted: clip
-            met = st.metrics.replace(steps=jnp.minimum(st.metrics.steps, self.n_steps))
-            return jax.vmap(self.summarize)(met, st.t)
+            st = self.advance(st, ctrls, scn, self.n_steps)
+            return jax.vmap(self.summarize)(st.metrics, st.t)
 
         return run
 

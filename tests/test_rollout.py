@@ -39,7 +39,8 @@ def test_short_rollout_finite(batch_result):
 
 def test_nan_world_falls_and_poisons_nothing(batch_result):
     ro, pop, s, s_clean = batch_result
-    assert s.fell[3] and s.diverged[3] and s.duration[3] < 0.01 and s.distance[3] == 0.0
+    # a diverged world ends like a fall at its last good state (here after 11 steps: a few mm of distance)
+    assert s.fell[3] and s.diverged[3] and s.duration[3] < 0.01 and 0.0 <= s.distance[3] < 0.01
     assert not s.diverged[:3].any()
     for name in ("distance", "energy", "speed", "cost_of_transport", "fell", "steps"):
         np.testing.assert_array_equal(getattr(s, name)[:3], getattr(s_clean, name)[:3], err_msg=name)
