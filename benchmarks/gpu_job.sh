@@ -16,6 +16,6 @@ case $job in
     tar czf $OUT/sweep_$job.tgz $res ;;
   bench)
     python benchmarks/bench_sweep.py experiments/sweep_flat.toml --runs walk_0p8,walk_1p8,slope_up_8,slope_down_24 \
-      --population 16 --duration 10 --generations 3 --out $OUT/sweep_bench.json 2> $OUT/bench.err | tail -5 ;;
+      --population 16 --duration 10 --generations 2 --out $OUT/sweep_bench.json 2> $OUT/bench.err | tail -5 ;;
 esac
 nvidia-smi --query-gpu=name --format=csv,noheader
