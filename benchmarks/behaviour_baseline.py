@@ -22,7 +22,7 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 import reflexjax  # noqa: E402,F401
 from reflexjax import params as prm  # noqa: E402
-from reflexjax.optimize import as_raw, device_name, summary_dict  # noqa: E402
+from reflexjax.optimize import device_name, summary_dict  # noqa: E402
 from reflexjax.sweep import Sweep, load_sweep  # noqa: E402
 
 
@@ -56,7 +56,6 @@ def main() -> None:
     for name, b in out["behaviours"].items():
         print(f"{name:>20}: fell {b['fell']} at {b['fall_time_s']} s, {b['distance_m']:.1f} m, "
               f"steady {b['steady']}, {b['speed_mps']:.2f} m/s")
-    _ = as_raw
 
 
 if __name__ == "__main__":

@@ -263,17 +263,22 @@ def resolve(path: str, base_dir: Path | None) -> Path:
     return p
 
 
-def load_config(path: str | Path) -> Config:
-    """Read and validate a TOML config file."""
-    p = Path(path)
+def read_toml(p: Path, what: str = "config file") -> dict[str, Any]:
+    """Parse a TOML file; a missing, unreadable or invalid file is a one-line :class:`UserError`."""
     if not p.is_file():
-        raise UserError(f"config file not found: {p}")
+        raise UserError(f"{what} not found: {p}")
     try:
-        data = tomllib.loads(p.read_text())
+        return tomllib.loads(p.read_text())
     except tomllib.TOMLDecodeError as err:
         raise UserError(f"{p}: invalid TOML ({err})") from None
     except UnicodeDecodeError:
         raise UserError(f"{p}: not a text file") from None
+
+
+def load_config(path: str | Path) -> Config:
+    """Read and validate a TOML config file."""
+    p = Path(path)
+    data = read_toml(p)
     return from_dict(data, source=str(p), base_dir=p.parent)
 
 

@@ -261,15 +261,14 @@ class Optimizer:
         (self.out / "config.json").write_text(json.dumps(self.cfg.to_dict(), indent=2))
         return host, state
 
-    def record(self, host, state, pop, fit, summ, wall: float, total: int, share_wall: float | None = None):
-        """Log one finished generation, maybe restart, maybe checkpoint; returns (state, stats).
-
-        ``share_wall`` is the wall time charged to this run (a sweep's generation is shared)."""
+    def record(self, host, state, pop, fit, summ, wall: float, total: int):
+        """Log one finished generation, maybe restart, maybe checkpoint; returns (state, stats). In a sweep
+        ``wall`` is the whole batched generation's wall time, shared by all its runs."""
         fit = np.asarray(fit)
         stats = self._stats(host["generation"] + 1, host, state, pop, fit, summ, wall)
         host["generation"] += 1
         host["gen_in_restart"] += 1
-        host["wall_s"] += wall if share_wall is None else share_wall
+        host["wall_s"] += wall
         with (self.out / LOG_NAME).open("a") as f:
             f.write(json.dumps(dataclasses.asdict(stats)) + "\n")
         self._maybe_restart(host, state, stats)

@@ -27,7 +27,6 @@ import dataclasses
 import json
 import sys
 import time
-import tomllib
 import traceback
 from pathlib import Path
 from typing import Any
@@ -37,8 +36,6 @@ import jax.numpy as jnp
 import numpy as np
 
 from reflexjax import config as cfgmod
-from reflexjax import params as prm
-from reflexjax import scenario as scn_mod
 from reflexjax.errors import UserError
 from reflexjax.optimize import Optimizer, build_rollout, device_name, rollout_config
 
@@ -57,12 +54,7 @@ class SweepRun:
 def load_sweep(path: str | Path) -> tuple[list[SweepRun], Path]:
     """Parse and validate a sweep file; returns the runs and the output directory."""
     p = Path(path)
-    if not p.is_file():
-        raise UserError(f"sweep file not found: {p}")
-    try:
-        data = tomllib.loads(p.read_text())
-    except tomllib.TOMLDecodeError as err:
-        raise UserError(f"{p}: invalid TOML ({err})") from None
+    data = cfgmod.read_toml(p, "sweep file")
     for k in data:
         if k not in ("sweep", "runs", "overrides"):
             raise UserError(f"{p}: unknown section [{k}] (a sweep has [sweep], [overrides.*] and [[runs]])")
@@ -269,4 +261,4 @@ def sweep_command(path: str, resume: bool = False, finish: bool = True) -> dict[
     return Sweep(runs, out).run(resume=resume, finish=finish)
 
 
-__all__ = ["Sweep", "SweepRun", "load_sweep", "sweep_command", "prm", "scn_mod"]
+__all__ = ["Sweep", "SweepRun", "load_sweep", "sweep_command"]

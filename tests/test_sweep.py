@@ -41,7 +41,7 @@ config = "{cfg}"
 
 @pytest.fixture(scope="module")
 def blowup_cfg(tmp_path_factory):
-    """A run whose every world diverges: launched at 12 m/s (beyond the 8 m/s divergence bound)."""
+    """A run whose every world diverges: launched at 9.5 m/s (beyond the 8 m/s divergence bound)."""
     d = tmp_path_factory.mktemp("blowup")
     text = (EXP / "smoke_slope.toml").read_text().replace('[terrain]', '[initial]\nspeed = 9.5\n\n[terrain]')
     (d / "blowup.toml").write_text(text)
