@@ -144,15 +144,16 @@ def _cmd_evaluate(a: argparse.Namespace) -> int:
     from reflexjax import params as prm
     from reflexjax.optimize import build_rollout, evaluate_raw, summary_dict
 
-    raw = prm.load_json(a.params)
     cfg = _cfg_for_params(a.config, a.params)
+    raw = prm.load_for(a.params, cfg.schedule.active)
     if a.duration is not None and not a.duration > 0:
         from reflexjax.errors import UserError
 
         raise UserError(f"--duration must be positive, got {a.duration}")
     ro = build_rollout(cfg, duration=a.duration)
     s = evaluate_raw(ro, raw)
-    res = summary_dict(s, cfg.evaluation.v_tgt, cfg.evaluation.cost, cfg.evaluation.yaw_weight)
+    e = cfg.evaluation
+    res = summary_dict(s, e.v_tgt, e.cost, e.yaw_weight, e.heading_tgt)
     res["metabolic_model"] = cfg.evaluation.metabolic
     res["params"] = a.params
     if a.json:

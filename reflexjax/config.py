@@ -63,8 +63,9 @@ class EvalCfg:
     chunk: float = 1.0
     scenarios: int = 1  # robust optimisation: evaluate each set at S initial speeds, cost = worst of them
     speed_jitter: float = 0.03  # m/s between scenario initial speeds (offsets 0, j, 2j, ...)
-    cost: str = "eqn1"  # "eqn1" (spec §7.1) or "turn" (velocity term on |v|, minus yaw_weight × yaw rate)
-    yaw_weight: float = 100.0  # turn: cost per rad/s of (left) yaw rate
+    cost: str = "eqn1"  # "eqn1" (spec §7.1), "turn" (|v| term, minus yaw_weight × yaw rate) or "heading"
+    yaw_weight: float = 100.0  # turn: cost per rad/s of (left) yaw rate; heading: per rad short of heading_tgt
+    heading_tgt: float = 50.0  # heading: the (left) change of walking direction sought (deg)
 
     def speed_offsets(self) -> tuple[float, ...]:
         return tuple(self.speed_jitter * k for k in range(self.scenarios))
@@ -85,6 +86,30 @@ class OptCfg:
 
 
 @dataclasses.dataclass(frozen=True)
+class ScheduleCfg:
+    """Unsteady behaviours (spec §8): parameter sets switched at heel strikes.
+
+    The model walks with ``before`` until the first touch-down at or after ``switch_time``; each of the
+    next ``steps`` steps (touch-down to touch-down) uses its own parameter set, which the optimisation
+    searches; from the following touch-down on it walks with ``after``. Off while ``switch_time`` is 0.
+    """
+
+    before: str = ""  # parameter file of the steady gait before the change (relative to the config)
+    after: str = ""  # parameter file of the steady gait after it ("" = before)
+    switch_time: float = 0.0  # s; 0 = no schedule
+    steps: int = 2  # steps with their own (optimised) parameter sets
+
+    @property
+    def active(self) -> bool:
+        return self.switch_time > 0
+
+    @property
+    def n_sets(self) -> int:
+        """Sets in the evaluated sequence: before, one per transition step, after."""
+        return self.steps + 2
+
+
+@dataclasses.dataclass(frozen=True)
 class Config:
     run: RunCfg = RunCfg()
     body: BodyCfg = BodyCfg()
@@ -93,6 +118,7 @@ class Config:
     evaluation: EvalCfg = EvalCfg()
     optimizer: OptCfg = OptCfg()
     terrain: TerrainCfg = TerrainCfg()
+    schedule: ScheduleCfg = ScheduleCfg()
     source: str = "<embedded default>"
 
     def to_dict(self) -> dict[str, Any]:
@@ -105,6 +131,7 @@ SECTIONS = {f.name: f.type for f in dataclasses.fields(Config) if f.name != "sou
 _SECTION_CLS = {
     "run": RunCfg, "body": BodyCfg, "initial": InitialCondition, "controller": ControllerCfg,
     "evaluation": EvalCfg, "optimizer": OptCfg, "terrain": TerrainCfg,
+    "schedule": ScheduleCfg,
 }
 
 
@@ -172,6 +199,8 @@ def config_from_params_meta(path: str | Path) -> Config | None:
         return None
     data = {k: dict(v) for k, v in data.items() if isinstance(v, dict)}
     data.setdefault("controller", {})["init_params"] = "default"  # the start point plays no part in evaluation
+    if "schedule" in data:  # a schedule's sets are in the file's own sequence
+        data["schedule"].update(before="", after="")
     return from_dict(data, source=f"{path} (meta.config)")
 
 
@@ -246,8 +275,23 @@ def validate(cfg: Config, base_dir: Path | None = None) -> None:
         bad("optimizer", "final_speed_tol", f"must be positive, got {o.final_speed_tol}")
     if not o.learning_rate > 0:
         bad("optimizer", "learning_rate", f"must be positive, got {o.learning_rate}")
-    if e.cost not in ("eqn1", "turn"):
-        bad("evaluation", "cost", f"must be 'eqn1' or 'turn', got {e.cost!r}")
+    if e.cost not in ("eqn1", "turn", "heading"):
+        bad("evaluation", "cost", f"must be 'eqn1', 'turn' or 'heading', got {e.cost!r}")
+    if not 0 <= e.heading_tgt <= 180:
+        bad("evaluation", "heading_tgt", f"must be in [0, 180] deg, got {e.heading_tgt}")
+    sc = cfg.schedule
+    if sc.switch_time < 0 or sc.switch_time >= e.duration:
+        bad("schedule", "switch_time", f"must be in [0, duration = {e.duration:g}) s, got {sc.switch_time}")
+    if not 0 <= sc.steps <= 16:
+        bad("schedule", "steps", f"must be in [0, 16], got {sc.steps}")
+    if sc.active:
+        if c.asymmetric:
+            bad("schedule", "switch_time", "cannot be combined with [controller] asymmetric "
+                "(each step has its own set)")
+        for key in ("before", "after"):
+            f = getattr(sc, key)
+            if f and not resolve(f, base_dir).is_file():
+                bad("schedule", key, f"file not found: {resolve(f, base_dir)}")
     if not 0 <= e.yaw_weight <= 1e4:
         bad("evaluation", "yaw_weight", f"must be in [0, 1e4], got {e.yaw_weight}")
     cfg.terrain.validate(src)
@@ -289,6 +333,13 @@ def override(cfg: Config, section: str, **kw: Any) -> Config:
     base = Path(cfg.source).parent if cfg.source and not cfg.source.startswith("<") else None
     validate(new, base)
     return new
+
+
+def schedule_paths(cfg: Config) -> tuple[Path, Path]:
+    """The resolved ``before`` and ``after`` parameter files of an active [schedule]."""
+    base = Path(cfg.source).parent if cfg.source and not cfg.source.startswith("<") else None
+    sc = cfg.schedule
+    return resolve(sc.before, base), resolve(sc.after or sc.before, base)
 
 
 def init_params_path(cfg: Config) -> Path | None:

@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 
 from reflexjax.rollout import Summary
 
@@ -62,8 +63,31 @@ def cost_turn(s: Summary, v_tgt: jax.Array | float, yaw_weight: float, c0: float
     return jnp.where(jnp.isfinite(j), j, WORST)
 
 
-def cost_for(kind: str, s: Summary, v_tgt: float, yaw_weight: float = 0.0) -> jax.Array:
-    """The configured objective (``evaluation.cost``)."""
+def cost_heading(s: Summary, v_tgt: jax.Array | float, yaw_weight: float, heading_tgt: float,
+                 c0: float = C0) -> jax.Array:
+    """Direction change (spec §8, unsteady behaviours): branch (c) of eqn (1) becomes
+
+        J_c = 100 | ‖v_avg‖ − v_tgt | + C_E + yaw_weight · max(0, ψ_tgt − Δψ)
+
+    with Δψ the heading change over the whole run (rad, left > 0) and ψ_tgt = ``heading_tgt`` (rad): the
+    walker must end in steady walking (six steady steps, in any direction) having turned by ψ_tgt.
+    Branches (a), (b) and the ordering guarantee are those of :func:`cost_eqn1`.
+    """
+    v_tgt = jnp.asarray(v_tgt, jnp.float32)
+    a = 2 * c0 - jnp.clip(s.distance, -X_MAX, X_MAX)
+    b = c0 + jnp.clip(s.d_steady, 0.0, D_MAX)
+    speed = jnp.linalg.norm(s.v_avg, axis=-1)
+    short = yaw_weight * jnp.maximum(heading_tgt - s.heading_change, 0.0)
+    c = jnp.clip(100.0 * jnp.abs(speed - v_tgt) + s.cost_of_transport + short, 0.0, c0 - 1.0)
+    j = jnp.where(s.fell, a, jnp.where(s.steady, c, b))
+    return jnp.where(jnp.isfinite(j), j, WORST)
+
+
+def cost_for(kind: str, s: Summary, v_tgt: float, yaw_weight: float = 0.0, heading_tgt_deg: float = 0.0
+             ) -> jax.Array:
+    """The configured objective (``evaluation.cost``; ``heading_tgt_deg`` only for "heading")."""
     if kind == "turn":
         return cost_turn(s, v_tgt, yaw_weight)
+    if kind == "heading":
+        return cost_heading(s, v_tgt, yaw_weight, float(np.radians(heading_tgt_deg)))
     return cost_eqn1(s, v_tgt)

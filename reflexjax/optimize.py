@@ -26,7 +26,7 @@ from evosax.algorithms import CMA_ES, Open_ES, Sep_CMA_ES
 from reflexjax import params as prm
 from reflexjax import scenario as scn_mod
 from reflexjax.body import load_body
-from reflexjax.config import Config, init_params_path
+from reflexjax.config import Config, init_params_path, schedule_paths
 from reflexjax.cost import C0, cost_for
 from reflexjax.errors import UserError
 from reflexjax.rollout import Rollout, RolloutConfig, Summary
@@ -38,7 +38,8 @@ CKPT_DIR = "checkpoints"
 def rollout_config(cfg: Config) -> RolloutConfig:
     e = cfg.evaluation
     return RolloutConfig(duration=e.duration, muscle_substeps=cfg.body.muscle_substeps, chunk=e.chunk,
-                         m4_wiring=cfg.controller.m4_wiring, metabolic=e.metabolic, fall_height=e.fall_height)
+                         m4_wiring=cfg.controller.m4_wiring, metabolic=e.metabolic, fall_height=e.fall_height,
+                         switch_time=cfg.schedule.switch_time)
 
 
 def build_rollout(cfg: Config, duration: float | None = None, n_tiles: int | None = None,
@@ -57,9 +58,14 @@ def build_rollout(cfg: Config, duration: float | None = None, n_tiles: int | Non
 
 
 def initial_raw(cfg: Config) -> np.ndarray:
-    """The start point of the search: (82,), or (164,) = left then right for ``controller.asymmetric``."""
+    """The start point of the search: (82,), or (164,) = left then right for ``controller.asymmetric``, or
+    (steps·82,) = one set per transition step of a [schedule] (each starting from ``init_params``)."""
     p = init_params_path(cfg)
     raw = prm.default_raw() if p is None else prm.load_json(p)
+    if cfg.schedule.active:
+        if raw.ndim == 2:
+            raise UserError(f"{p}: a [schedule] transition set must be one symmetric set of 82")
+        return np.tile(raw, cfg.schedule.steps)
     if cfg.controller.asymmetric:
         return np.broadcast_to(raw, (2, prm.N_PARAMS)).reshape(-1).copy()
     if raw.ndim == 2:
@@ -129,6 +135,18 @@ class Optimizer:
         self.scns = scn_mod.for_config(cfg.terrain, cfg.evaluation.speed_offsets(), self.rollout.n_tiles,
                                        self.rollout.n_obstacles)
         self.asym = cfg.controller.asymmetric
+        self.sched = cfg.schedule if cfg.schedule.active else None
+        if self.sched is not None:
+            if not self.sched.before:
+                raise UserError(f"{cfg.source}: [schedule] before: name the parameter file of the gait "
+                                "before the change")
+            if self.sched.steps < 1:
+                raise UserError(f"{cfg.source}: [schedule] steps = 0 leaves nothing to optimise "
+                                "(evaluate the direct switch with `reflexjax evaluate`)")
+            before, after = (jnp.asarray(prm.load_json(q), jnp.float32) for q in schedule_paths(cfg))
+            if before.ndim != 1 or after.ndim != 1:
+                raise UserError(f"{cfg.source}: [schedule] before/after must be symmetric sets of 82")
+            self._ends = (before, after)
         self.x0 = jnp.asarray(initial_raw(cfg), jnp.float32)
         self.v_tgt = cfg.evaluation.v_tgt
         self._strats: dict[int, Any] = {}
@@ -145,18 +163,34 @@ class Optimizer:
         strat, sparams = self.strategy(population)
         k_ask, k_tell = jax.random.split(key)
         pop, state = strat.ask(k_ask, state, sparams)
-        pop = prm.clip_raw(as_raw(pop, self.asym)).reshape(pop.shape)
+        pop = prm.clip_raw(self._split(pop)).reshape(pop.shape)
         return k_tell, pop, state
+
+    def _split(self, x):
+        """Search vectors (…, D) → (…, 82) / (…, 2, 82) / (…, steps, 82)."""
+        if self.sched is not None:
+            return x.reshape(*x.shape[:-1], self.sched.steps, prm.N_PARAMS)
+        return as_raw(x, self.asym)
+
+    def params_of(self, x):
+        """Search vectors (…, D) → the parameters a world runs: for a [schedule] the whole sequence
+        (…, steps + 2, 82) = before, the transition sets, after."""
+        raw = self._split(x)
+        if self.sched is None:
+            return raw
+        before, after = (jnp.broadcast_to(jnp.asarray(e, raw.dtype), (*raw.shape[:-2], 1, prm.N_PARAMS))
+                         for e in self._ends)
+        return jnp.concatenate([before, raw, after], axis=-2)
 
     def worlds(self, pop: jax.Array):
         """Parameters and scenarios of the P·S worlds of a population, individual-major."""
-        raw = jnp.repeat(as_raw(pop, self.asym), self.n_scen, axis=0)
+        raw = jnp.repeat(self.params_of(pop), self.n_scen, axis=0)
         return raw, scn_mod.tile(self.scns, pop.shape[0])
 
     def score(self, summ: Summary):
         """Robust fitness: each individual's cost is its worst scenario (and its logged summary that one's)."""
         e = self.cfg.evaluation
-        cost = cost_for(e.cost, summ, self.v_tgt, e.yaw_weight).reshape(-1, self.n_scen)
+        cost = cost_for(e.cost, summ, self.v_tgt, e.yaw_weight, e.heading_tgt).reshape(-1, self.n_scen)
         worst = jnp.argmax(cost, axis=1)
         fit = jnp.max(cost, axis=1)
         idx = jnp.arange(cost.shape[0]) * self.n_scen + worst
@@ -365,20 +399,22 @@ class Optimizer:
         rollout = self.final_rollout()
         fn = rollout.make_batch_fn()
         cands = [("best_so_far", host["best_params"]), ("mean", host.get("mean"))]
+        if self.sched is not None:  # the search's start: for init_params = after, the direct switch
+            cands.append(("start", np.asarray(self.x0)))
         cands += [(f"last_generation_{i}", p) for i, p in enumerate(host.get("top_params", []))]
         if state is not None and o.final_samples > 0:
             strat, sparams = self.strategy(host["population"])
             for k in range(o.final_samples):
                 pop, _ = strat.ask(jax.random.key(1000 + k), state, sparams)
-                pop = np.asarray(prm.clip_raw(as_raw(pop, self.asym))).reshape(pop.shape)
+                pop = np.asarray(prm.clip_raw(self._split(pop))).reshape(pop.shape)
                 cands += [(f"sample{k}_{i}", p) for i, p in enumerate(pop)]
         rows, scored = [], []
         for name, p in cands:
             if p is None:
                 continue
-            raw = as_raw(np.asarray(p, np.float32), self.asym)
+            raw = np.asarray(self.params_of(jnp.asarray(p, jnp.float32)))
             s = evaluate_raw(rollout, raw, fn)
-            c = float(cost_for(e.cost, jax.tree.map(jnp.asarray, s), self.v_tgt, e.yaw_weight))
+            c = float(cost_for(e.cost, jax.tree.map(jnp.asarray, s), self.v_tgt, e.yaw_weight, e.heading_tgt))
             ok = bool(s.steady) and abs(float(s.speed) - self.v_tgt) <= o.final_speed_tol
             rows.append({"candidate": name, "cost": c, "steady": bool(s.steady), "fell": bool(s.fell),
                          "speed_mps": float(s.speed), "within_speed_tol": ok})
@@ -398,11 +434,12 @@ class Optimizer:
         e = self.cfg.evaluation
         best, s, chosen, rows = self.select_final(host, state)
         meta = {"source": "reflexjax optimize", "config_file": self.cfg.source, "generations": host["generation"],
-                "cost": float(cost_for(e.cost, jax.tree.map(jnp.asarray, s), self.v_tgt, e.yaw_weight)),
+                "cost": float(cost_for(e.cost, jax.tree.map(jnp.asarray, s), self.v_tgt, e.yaw_weight,
+                                       e.heading_tgt)),
                 "candidate": chosen, "config": self.cfg.to_dict()}
-        prm.save_json(self.out / "best_params.json", best, meta=meta)
+        prm.save_json(self.out / "best_params.json", best, meta=meta, sequence=self.sched is not None)
         summary = {
-            **summary_dict(s, self.v_tgt, e.cost, e.yaw_weight),
+            **summary_dict(s, self.v_tgt, e.cost, e.yaw_weight, e.heading_tgt),
             "metabolic_model": self.cfg.evaluation.metabolic,
             "generations": host["generation"], "population": self.cfg.optimizer.population,
             "strategy": self.cfg.optimizer.strategy, "restarts": host["restart"],
@@ -425,9 +462,10 @@ def evaluate_raw(rollout: Rollout, raw: np.ndarray | jax.Array, fn=None) -> Summ
     return jax.tree.map(lambda a: np.asarray(a)[0], s)
 
 
-def summary_dict(s: Summary, v_tgt: float, cost_kind: str = "eqn1", yaw_weight: float = 0.0) -> dict[str, Any]:
+def summary_dict(s: Summary, v_tgt: float, cost_kind: str = "eqn1", yaw_weight: float = 0.0,
+                 heading_tgt: float = 0.0) -> dict[str, Any]:
     """The JSON record of one evaluation (``reflexjax evaluate --json``)."""
-    cost = float(cost_for(cost_kind, jax.tree.map(jnp.asarray, s), v_tgt, yaw_weight))
+    cost = float(cost_for(cost_kind, jax.tree.map(jnp.asarray, s), v_tgt, yaw_weight, heading_tgt))
     yaw_rate = float(np.asarray(s.yaw_rate))
     speed = float(np.asarray(s.speed))
 

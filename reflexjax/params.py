@@ -513,6 +513,10 @@ def load_json(path: str | os.PathLike[str]) -> np.ndarray:
     code order (or two such lists, left and right). Every problem raises a one-line :class:`UserError`.
     """
     p = Path(path)
+    return _parse_document(_read_document(p), str(p))
+
+
+def _read_document(p: Path) -> Any:
     try:
         text = p.read_text(encoding="utf-8")
     except FileNotFoundError:
@@ -520,33 +524,69 @@ def load_json(path: str | os.PathLike[str]) -> np.ndarray:
     except (OSError, UnicodeDecodeError) as err:
         raise UserError(f"{p}: cannot read parameter file ({err})") from None
     try:
-        data = json.loads(text)
+        return json.loads(text)
     except json.JSONDecodeError as err:
         raise UserError(f"{p}: invalid JSON ({err.msg} at line {err.lineno}, column {err.colno})") from None
-    return _parse_document(data, str(p))
 
 
-def _document(raw: np.ndarray | Sequence[Any], meta: Mapping[str, Any] | None) -> dict[str, Any]:
-    """The ``reflexjax-params-1`` document for a validated raw array."""
+def _named(row: np.ndarray) -> dict[str, float]:
+    return {n: float(x) for n, x in zip(NAMES, row, strict=True)}
+
+
+def _document(raw: np.ndarray | Sequence[Any], meta: Mapping[str, Any] | None,
+              sequence: bool = False) -> dict[str, Any]:
+    """The ``reflexjax-params-1`` document for a validated raw array (a (K, 82) ``sequence``: a schedule)."""
+    if sequence:
+        seq = validate_sequence(raw, "parameter sequence to save")
+        doc: dict[str, Any] = {"format": FORMAT, "params": _named(seq[0]), "sequence": [_named(r) for r in seq]}
+        doc["meta"] = dict(meta or {})
+        return doc
     p = validate(raw, "parameters to save")
     legs = np.atleast_2d(p)
-    named = [{n: float(x) for n, x in zip(NAMES, leg, strict=True)} for leg in legs]
-    doc: dict[str, Any] = {"format": FORMAT, "params": named[0]}
+    named = [_named(leg) for leg in legs]
+    doc = {"format": FORMAT, "params": named[0]}
     if len(named) == 2:
         doc["params_right"] = named[1]
     doc["meta"] = dict(meta or {})
     return doc
 
 
+def validate_sequence(raw: np.ndarray | Sequence[Any], source: str = "parameter sequence") -> np.ndarray:
+    """Check a (K, 82) schedule of parameter sets (K >= 1; spec §8 unsteady behaviours) row by row."""
+    p = np.array(raw, dtype=float)
+    if p.ndim != 2 or p.shape[1] != N_PARAMS or len(p) < 1:
+        raise UserError(f"{source}: parameter sequence has shape {p.shape}, expected (K, 82)")
+    return np.stack([validate(row, f"{source} [set {k}]") for k, row in enumerate(p)])
+
+
+def load_for(path: str | os.PathLike[str], schedule: bool) -> np.ndarray:
+    """:func:`load_sequence` for a [schedule] config, else :func:`load_json`."""
+    return load_sequence(path) if schedule else load_json(path)
+
+
+def load_sequence(path: str | os.PathLike[str]) -> np.ndarray:
+    """Read the ``sequence`` (K, 82) of a schedule parameter file (written by a [schedule] optimisation)."""
+    p = Path(path)
+    data = _read_document(p)
+    if not isinstance(data, dict) or "sequence" not in data:
+        raise UserError(f"{p}: no 'sequence' of parameter sets (not the result of a [schedule] run)")
+    seq = data["sequence"]
+    if not isinstance(seq, list) or not seq:
+        raise UserError(f"{p}: 'sequence' must be a non-empty list of parameter objects")
+    return validate_sequence(np.stack([_parse_mapping(r, f"{p} [sequence {k}]") for k, r in enumerate(seq)]), str(p))
+
+
 def save_json(
-    path: str | os.PathLike[str], raw: np.ndarray | Sequence[Any], meta: Mapping[str, Any] | None = None
+    path: str | os.PathLike[str], raw: np.ndarray | Sequence[Any], meta: Mapping[str, Any] | None = None,
+    sequence: bool = False,
 ) -> None:
     """Write raw (82,) or (2, 82) as ``{"format", "params", ["params_right"], "meta"}`` (atomic replace).
 
-    Values are written with full float precision, so :func:`load_json` round-trips exactly.
+    With ``sequence`` raw is a (K, 82) schedule: ``params`` is its first set and ``sequence`` all K
+    (:func:`load_sequence`). Values are written with full float precision, so loading round-trips exactly.
     """
     p = Path(path)
-    text = json.dumps(_document(raw, meta), indent=2, ensure_ascii=False, allow_nan=False) + "\n"
+    text = json.dumps(_document(raw, meta, sequence), indent=2, ensure_ascii=False, allow_nan=False) + "\n"
     try:
         fd, tmp = tempfile.mkstemp(prefix=p.name + ".", suffix=".tmp", dir=p.parent)
         with os.fdopen(fd, "w", encoding="utf-8") as fh:

@@ -581,6 +581,8 @@ def _config_from_data(data: Any, source: str) -> Any:
     data = dict(data)
     if isinstance(data.get("controller"), dict):
         data["controller"] = {**data["controller"], "init_params": "default"}
+    if isinstance(data.get("schedule"), dict):  # a schedule's sets are in the parameter file's sequence
+        data["schedule"] = {**data["schedule"], "before": "", "after": ""}
     return from_dict(data, source=source)
 
 
@@ -622,14 +624,13 @@ def load_source(source: str | Path, config: str | None) -> tuple[np.ndarray, Any
         params = p
     else:
         raise UserError(f"{p}: no such run directory or parameter file")
-    raw = prm.load_json(params)
     if config is not None:
         cfg = load_config(config)
     elif p.is_dir() and (p / "config.json").is_file():
         cfg = _config_from_json(p / "config.json")
     else:
         cfg = _config_from_meta(params) or Config()
-    return raw, cfg, params
+    return prm.load_for(params, cfg.schedule.active), cfg, params
 
 
 def report_command(source: str, out: str, config: str | None, duration: float | None) -> int:

@@ -47,6 +47,7 @@ class RolloutConfig:
     steady_tol: float = 0.10  # m, landmark-distance sum below which a step is steady (spec §7.1)
     steady_steps: int = 6
     hip_load: bool = True  # leg load from the hip reaction force (else GRF − leg weight)
+    switch_time: float = 0.0  # s: > 0 = parameter schedule (raw (K, 82) per world, switched at heel strikes)
 
     def n_steps(self, dt: float) -> int:
         return int(round(self.duration / dt))
@@ -169,6 +170,14 @@ def _heading_landmarks(s: Sensors, leg: jax.Array) -> jax.Array:
     loc = jnp.stack([rel @ fwd, rel @ left, rel[..., 2]], axis=-1)
     mirrored = loc[::-1] * jnp.asarray([1.0, -1.0, 1.0])
     return jnp.where(leg == 1, mirrored, loc).reshape(10, 3)
+
+
+def scheduled_control(seq: prm.Control, k: jax.Array) -> prm.Control:
+    """Set ``clip(k, 0, K − 1)`` of a schedule ``seq`` (leading axis K; batched: leading axes N, K and k (N,))."""
+    if jnp.ndim(k) == 0:
+        n_sets = jax.tree.leaves(seq)[0].shape[0]
+        return jax.tree.map(lambda a: a[jnp.clip(k, 0, n_sets - 1)], seq)
+    return jax.vmap(scheduled_control)(seq, k)
 
 
 class Rollout:
@@ -431,15 +440,23 @@ class Rollout:
 
         return jax.jit(run)
 
-    def advance(self, st: RolloutState, ctrls: prm.Control, scn: scn_mod.Scenario, n_steps: int) -> RolloutState:
+    def advance(self, st: RolloutState, ctrls: prm.Control, scn: scn_mod.Scenario, n_steps: int,
+                td0: jax.Array | None = None) -> RolloutState:
         """Batched worlds advanced by exactly ``n_steps`` steps: whole chunks of ``cfg.chunk`` in a
-        ``while_loop`` that stops early once every world has fallen, then the remainder. Trace in ``jit``."""
+        ``while_loop`` that stops early once every world has fallen, then the remainder. Trace in ``jit``.
+
+        With ``td0`` (N,) ``ctrls`` carries a schedule of K sets per world (leading axes N, K): each step
+        uses set ``clip(n_td − td0, 0, K − 1)`` (:func:`scheduled_control`)."""
         chunk = max(1, min(n_steps, self.chunk_steps))
         n_full, rem = divmod(n_steps, chunk)
-        vstep = jax.vmap(lambda s, c, e: self.step(s, c, e)[0])
+        if td0 is None:
+            vstep = jax.vmap(lambda s, c, e: self.step(s, c, e)[0])
+        else:
+            vstep = jax.vmap(lambda s, c, e, k: self.step(s, scheduled_control(c, s.metrics.n_td - k), e)[0])
 
         def steps(st, length):
-            return jax.lax.scan(lambda s, _: (vstep(s, ctrls, scn), None), st, None, length=length)[0]
+            args = (ctrls, scn) if td0 is None else (ctrls, scn, td0)
+            return jax.lax.scan(lambda s, _: (vstep(s, *args), None), st, None, length=length)[0]
 
         def body_fn(carry):
             st, k = carry
@@ -454,15 +471,29 @@ class Rollout:
             st = jax.lax.cond(jnp.any(st.metrics.alive), lambda s: steps(s, rem), lambda s: s, st)
         return st
 
+    @property
+    def switch_steps(self) -> int:
+        """Control steps before a schedule may switch (0 = no schedule)."""
+        return int(round(self.cfg.switch_time / self.dt)) if self.cfg.switch_time > 0 else 0
+
     def _local_world_fn(self) -> Callable[[jax.Array, scn_mod.Scenario], Summary]:
         def run(raw: jax.Array, scn: scn_mod.Scenario) -> Summary:
-            ctrls = jax.vmap(prm.to_control)(raw)
             n = raw.shape[0]
             qvel0 = jnp.broadcast_to(self.qvel0, (n, self.qvel0.shape[0]))
             qvel0 = qvel0.at[:, 0].add(scn.v0_offset)
             qpos0 = jnp.broadcast_to(self.qpos0, (n, self.qpos0.shape[0]))
-            st = jax.vmap(self.init)(raw, qpos0, qvel0)
-            st = self.advance(st, ctrls, scn, self.n_steps)
+            if not self.switch_steps:
+                ctrls = jax.vmap(prm.to_control)(raw)
+                st = jax.vmap(self.init)(raw, qpos0, qvel0)
+                st = self.advance(st, ctrls, scn, self.n_steps)
+                return jax.vmap(self.summarize)(st.metrics, st.t)
+            if raw.ndim != 3:
+                raise ValueError(f"a schedule rollout needs raw (N, K, 82), got {raw.shape}")
+            # spec §8 unsteady behaviours: set 0 until switch_time, then one more set per touch-down
+            seq = jax.vmap(jax.vmap(prm.to_control))(raw)
+            st = jax.vmap(self.init)(raw[:, 0], qpos0, qvel0)
+            st = self.advance(st, scheduled_control(seq, jnp.zeros(n, jnp.int32)), scn, self.switch_steps)
+            st = self.advance(st, seq, scn, self.n_steps - self.switch_steps, td0=st.metrics.n_td)
             return jax.vmap(self.summarize)(st.metrics, st.t)
 
         return run
@@ -489,20 +520,31 @@ class Rollout:
 
     def make_trace_fn(self, every: int, scn: scn_mod.Scenario | None = None
                       ) -> Callable[[jax.Array], tuple[Summary, Trace]]:
-        """``raw (82,) -> (Summary, Trace)`` for one world, recording every ``every`` steps."""
+        """``raw (82,) | (2, 82) | schedule (K, 82) -> (Summary, Trace)`` for one world, recording every
+        ``every`` steps."""
         n_rec = self.n_steps // every
         scn = self.scenario() if scn is None else scn
 
+        n_sw = self.switch_steps
+
         def run(raw: jax.Array):
-            ctrl = prm.to_control(raw)
-            st = self.init(raw)
+            sched = n_sw > 0
+            ctrl = jax.vmap(prm.to_control)(raw) if sched else prm.to_control(raw)
+            st = self.init(raw[0] if sched else raw)
 
-            def inner(s, _):
-                s2, (sens, mout, out, stim_d) = self.step(s, ctrl, scn)
-                return s2, (sens, mout, out, stim_d)
+            def inner(carry, _):
+                s, td0 = carry
+                if sched:  # as in the world function: set 0 until switch_time, then one more per touch-down
+                    td0 = jnp.where(s.t == n_sw, s.metrics.n_td, td0)
+                    c = scheduled_control(ctrl, jnp.where(s.t < n_sw, 0, s.metrics.n_td - td0))
+                else:
+                    c = ctrl
+                s2, (sens, mout, out, stim_d) = self.step(s, c, scn)
+                return (s2, td0), (sens, mout, out, stim_d)
 
-            def outer(s, _):
-                s, recs = jax.lax.scan(inner, s, None, length=every)
+            def outer(carry, _):
+                carry, recs = jax.lax.scan(inner, carry, None, length=every)
+                s = carry[0]
                 sens, mout, out, stim_d = jax.tree.map(lambda a: a[-1], recs)
                 row = Trace(
                     t=s.t.astype(jnp.float32) * self.dt, phi=sens.phi, torque=mout.torque, grf=sens.grf,
@@ -510,9 +552,9 @@ class Rollout:
                     trunk=jnp.stack([sens.theta, sens.theta_roll, sens.yaw]), com=sens.body_com,
                     qpos=s.data.qpos,
                 )
-                return s, row
+                return carry, row
 
-            st, trace = jax.lax.scan(outer, st, None, length=n_rec)
+            (st, _), trace = jax.lax.scan(outer, (st, jnp.array(0, jnp.int32)), None, length=n_rec)
             return self.summarize(st.metrics, st.t), trace
 
         return jax.jit(run)

@@ -303,3 +303,24 @@ def test_format_table() -> None:
     two[1, 0] = 5.0
     assert "raw R" in P.format_table(two)
     assert json.loads(P.format_table(raw, as_json=True))["params"]["theta_tgt"] == raw[0]
+
+
+def test_sequence_round_trip_and_errors(tmp_path):
+    """A [schedule] result stores its K sets as ``sequence`` (first set also as ``params``)."""
+    from reflexjax.errors import UserError
+
+    raw = P.default_raw()
+    seq = np.stack([raw, np.asarray(P.clip_raw(raw * 1.1)), raw])
+    f = tmp_path / "seq.json"
+    P.save_json(f, seq, meta={"k": 1}, sequence=True)
+    np.testing.assert_array_equal(P.load_sequence(f), seq)
+    np.testing.assert_array_equal(P.load_json(f), raw)  # single-set readers see the first set
+    np.testing.assert_array_equal(P.load_for(f, schedule=True), seq)
+    plain = tmp_path / "plain.json"
+    P.save_json(plain, raw)
+    with pytest.raises(UserError, match="no 'sequence'"):
+        P.load_sequence(plain)
+    bad = seq.copy()
+    bad[1, 0] = np.nan
+    with pytest.raises(UserError, match=r"set 1\]"):
+        P.save_json(tmp_path / "bad.json", bad, sequence=True)

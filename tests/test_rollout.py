@@ -76,3 +76,45 @@ def test_cost_eqn1_ordering_and_values():
     assert float(cost_eqn1(best_a, 1.2)) >= 2 * C0 - X_MAX > C0 + D_MAX
     nan = _summary(fell=True, distance=np.nan)
     assert np.isfinite(float(cost_eqn1(nan, 1.2)))
+
+
+def test_schedule_switches_at_heel_strikes(smoke_cfg, batch_result):
+    """Spec §8 unsteady behaviours: set 0 until switch_time, then one more set per touch-down.
+
+    The public vector's smoke run touches down at 0.06 s and 0.58 s; with switch_time = 0.2 s the
+    second set takes over at 0.58 s and the third never comes. A schedule of equal sets is the plain
+    rollout bit for bit.
+    """
+    from reflexjax.config import override
+    from reflexjax.optimize import build_rollout
+
+    _, pop, _, s_clean = batch_result
+    cfg = override(smoke_cfg, "schedule", switch_time=0.2, steps=1)
+    ro = build_rollout(cfg)
+    assert ro.switch_steps == 400
+    p0, p1 = pop[0], pop[1]
+    x = np.asarray(prm.clip_raw(p0 * 0.7))  # a very different set
+    seqs = np.stack([[p0, p0, p0], [p1, p1, p1], [p0, p0, x], [p0, x, x]]).astype(np.float32)
+    s = jax.tree.map(np.asarray, ro.make_batch_fn()(jnp.asarray(seqs)))
+    assert s_clean.steps[0] == 2
+    for f in ("distance", "energy", "steps", "heading_change", "fell"):
+        got, ref = getattr(s, f), getattr(s_clean, f)
+        np.testing.assert_array_equal(got[[0, 1]], ref[[0, 1]], err_msg=f)
+        np.testing.assert_array_equal(got[2], ref[0], err_msg=f)  # set 2 never starts within 1 s
+    assert abs(float(s.energy[3]) - float(s_clean.energy[0])) > 1.0  # set 1 took over at the second touch-down
+
+
+def test_scheduled_control_index():
+    from reflexjax.rollout import scheduled_control
+
+    seq = jax.vmap(prm.to_control)(jnp.asarray(np.stack([prm.default_raw() * f for f in (1.0, 0.9, 0.8)]),
+                                               jnp.float32))
+    leaf = lambda c: np.concatenate([np.ravel(a) for a in jax.tree.leaves(c)])
+    ref = [leaf(jax.tree.map(lambda a, k=k: a[k], seq)) for k in range(3)]
+    assert not np.array_equal(ref[0], ref[1]) and not np.array_equal(ref[1], ref[2])
+    for k, want in ((-3, 0), (0, 0), (1, 1), (2, 2), (7, 2)):
+        np.testing.assert_array_equal(leaf(scheduled_control(seq, jnp.asarray(k))), ref[want])
+    both = jax.tree.map(lambda a: jnp.stack([a, a]), seq)
+    got = scheduled_control(both, jnp.asarray([0, 5]))
+    np.testing.assert_array_equal(leaf(jax.tree.map(lambda a: a[0], got)), ref[0])
+    np.testing.assert_array_equal(leaf(jax.tree.map(lambda a: a[1], got)), ref[2])

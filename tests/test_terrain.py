@@ -109,6 +109,23 @@ def test_bad_terrain_configs(terrain, msg):
     assert "\n" not in str(e.value) and "[terrain]" in str(e.value)
 
 
+@pytest.mark.parametrize("data, msg", [
+    ({"schedule": {"switch_time": -1.0}}, r"\[schedule\] switch_time"),
+    ({"schedule": {"switch_time": 30.0}}, r"\[schedule\] switch_time"),
+    ({"schedule": {"switch_time": 2.0, "steps": -1}}, r"\[schedule\] steps"),
+    ({"schedule": {"switch_time": 2.0, "before": "missing.json"}}, r"\[schedule\] before file not found"),
+    ({"schedule": {"switch_time": 2.0, "step": 2}}, "unknown key 'step'"),
+    ({"schedule": {"switch_time": 2.0}, "controller": {"asymmetric": True}}, "asymmetric"),
+    ({"evaluation": {"cost": "yaw"}}, r"\[evaluation\] cost"),
+    ({"evaluation": {"cost": "heading", "heading_tgt": 270.0}}, "heading_tgt"),
+])
+def test_bad_schedule_configs(data, msg, tmp_path):
+    """Unsteady-behaviour configs ([schedule], spec §8) are validated like every other section."""
+    with pytest.raises(UserError, match=msg) as e:
+        from_dict(data, source="t.toml", base_dir=tmp_path)
+    assert "\n" not in str(e.value)
+
+
 def test_bad_terrain_cli_one_line_exit_2(tmp_path):
     bad = tmp_path / "bad.toml"
     bad.write_text('[terrain]\nkind = "stairs"\nriser = -0.1\n')
