@@ -354,6 +354,30 @@ def run_trace(cfg: Any, raw: np.ndarray, duration: float | None = None, status: 
     return TraceRun(rollout=ro, summary=summ, trace=tr, every=every, compile_s=t1 - t0, run_s=t2 - t1)
 
 
+def transition_steps(trace: Any, switch_time: float, n_sets: int, min_swing: float = MIN_SWING
+                     ) -> list[dict[str, float]]:
+    """Step-by-step record of a [schedule] run (docs/unsteady.md): one row per step between heel strikes of
+    either foot, with the parameter set in use, the step's mean CoM speed and the heading at its start.
+
+    The set index counts the heel strikes at or after ``switch_time`` (set 0 before), as the rollout does;
+    heel strikes are read from the trace (one row per ~5 ms), so a strike can be placed a row late.
+    """
+    t = np.asarray(trace.t, float)
+    contact = np.asarray(trace.contact)
+    hs = sorted({int(i) for leg in range(contact.shape[1]) for i in heel_strikes(t, contact[:, leg], min_swing)})
+    com = np.asarray(trace.com)[:, :2]
+    yaw = np.unwrap(np.asarray(trace.trunk)[:, 2])
+    rows, k = [], 0
+    for a, b in zip(hs[:-1], hs[1:], strict=True):
+        if t[a] >= switch_time - 1e-9:
+            k = min(k + 1, n_sets - 1)
+        dt = t[b] - t[a]
+        rows.append({"t_start_s": float(t[a]), "duration_s": float(dt), "set": k,
+                     "speed_mps": float(np.linalg.norm(com[b] - com[a]) / max(dt, 1e-9)),
+                     "heading_deg": float(np.degrees(yaw[a] - yaw[0]))})
+    return rows
+
+
 # --- figures ------------------------------------------------------------------------------------------------
 
 
@@ -420,6 +444,33 @@ def _mech_figure(path: Path, avg: CycleAverage, panels: Sequence[tuple[str, str,
     else:
         fig.legend(handles, labels, loc="lower center", ncol=len(handles), fontsize=8, frameon=False)
         fig.tight_layout(rect=(0, 0.07, 1, 1))
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def _transition_figure(path: Path, trace: Any, steps: Sequence[Mapping[str, float]], switch_time: float) -> None:
+    """CoM speed (per step) and trunk heading against time, the steps of each parameter set shaded."""
+    plt = _plt()
+    t = np.asarray(trace.t, float)
+    yaw = np.degrees(np.unwrap(np.asarray(trace.trunk)[:, 2]))
+    fig, (a1, a2) = plt.subplots(2, 1, figsize=(9, 5.5), sharex=True)
+    n_sets = max((int(r["set"]) for r in steps), default=0) + 1
+    colors = plt.get_cmap("viridis")(np.linspace(0.0, 0.9, max(n_sets, 2)))
+    for r in steps:
+        for ax in (a1, a2):
+            ax.axvspan(r["t_start_s"], r["t_start_s"] + r["duration_s"], color=colors[int(r["set"])], alpha=0.15, lw=0)
+    ts = [r["t_start_s"] + 0.5 * r["duration_s"] for r in steps]
+    a1.plot(ts, [r["speed_mps"] for r in steps], "o-", color="k", ms=3)
+    a1.set_ylabel("step speed (m/s)")
+    a2.plot(t, yaw - yaw[0], color="k", lw=1)
+    a2.set_ylabel("trunk heading (deg)")
+    a2.set_xlabel("time (s)")
+    for ax in (a1, a2):
+        ax.axvline(switch_time, color="r", ls="--", lw=1)
+        ax.grid(alpha=0.3)
+    a1.set_title(f"parameter schedule: set 0 until {switch_time:g} s (red), then one set per step "
+                 "(shading: set index, dark = early)", fontsize=9)
+    fig.tight_layout()
     fig.savefig(path, dpi=110)
     plt.close(fig)
 
@@ -510,8 +561,16 @@ def write_report(out: str | Path, run: TraceRun, v_tgt: float, leg: int = 0,
     _activation_figure(out / "activations.png", avg, leg)
     _write_csv(out / "cycle.csv", avg)
     ev = summary_dict(run.summary, v_tgt)
-    _write_markdown(out / "summary.md", run, avg, r, ev, leg, dict(meta or {}))
-    files = [out / f for f in (*FIGURES, "summary.md", "cycle.csv")]
+    names = [*FIGURES, "summary.md", "cycle.csv"]
+    sw = float(run.rollout.cfg.switch_time)
+    steps = None
+    if sw > 0:  # a [schedule] run: the step-by-step transition
+        n_sets = int(meta.get("n_sets", 0)) if meta else 0
+        steps = transition_steps(tr, sw, n_sets or 10**6, min_swing)
+        _transition_figure(out / "transition.png", tr, steps, sw)
+        names.append("transition.png")
+    _write_markdown(out / "summary.md", run, avg, r, ev, leg, dict(meta or {}), steps)
+    files = [out / f for f in names]
     return Report(out=out, files=files, average=avg, r=r, evaluation=ev)
 
 
@@ -534,7 +593,8 @@ def _fmt(v: Any) -> str:
 
 
 def _write_markdown(path: Path, run: TraceRun, avg: CycleAverage, r: Mapping[str, float],
-                    ev: Mapping[str, Any], leg: int, meta: Mapping[str, Any]) -> None:
+                    ev: Mapping[str, Any], leg: int, meta: Mapping[str, Any],
+                    steps: Sequence[Mapping[str, float]] | None = None) -> None:
     tr = run.trace
     t = np.asarray(tr.t)
     hs = heel_strikes(t, np.asarray(tr.contact)[:, leg], float(run.rollout.cfg.min_swing))
@@ -565,6 +625,12 @@ def _write_markdown(path: Path, run: TraceRun, avg: CycleAverage, r: Mapping[str
     lines += ["", "## Figures", ""]
     lines += [f"![{f}]({f})" for f in FIGURES]
     lines += ["", "`cycle.csv` holds every normalised curve (mean over the cycles used, `_sd` = SD).", ""]
+    if steps is not None:
+        lines += ["## Parameter schedule, step by step", "", "![transition.png](transition.png)", "",
+                  "| step start (s) | duration (s) | set | speed (m/s) | heading (deg) |", "|---|---|---|---|---|"]
+        lines += [f"| {q['t_start_s']:.2f} | {q['duration_s']:.3f} | {q['set']} | {q['speed_mps']:.3f} | "
+                  f"{q['heading_deg']:.1f} |" for q in steps]
+        lines.append("")
     path.write_text("\n".join(lines))
 
 
@@ -637,8 +703,10 @@ def report_command(source: str, out: str, config: str | None, duration: float | 
     """``reflexjax report SOURCE --out DIR``: one traced rollout → figures, summary.md, cycle.csv."""
     raw, cfg, params = load_source(source, config)
     run = run_trace(cfg, raw, duration)
-    rep = write_report(out, run, cfg.evaluation.v_tgt, meta={"params": params, "config": cfg.source,
-                                                             "duration_s": run.rollout.cfg.duration})
+    meta = {"params": params, "config": cfg.source, "duration_s": run.rollout.cfg.duration}
+    if cfg.schedule.active:
+        meta["n_sets"] = cfg.schedule.n_sets
+    rep = write_report(out, run, cfg.evaluation.v_tgt, meta=meta)
     _print_report(rep)
     return 0
 

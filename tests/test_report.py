@@ -165,3 +165,23 @@ def test_demo(traced, tmp_path: Path, capsys):
         print(f"demo video skipped: {summary['render']['reason']}")
         assert "MUJOCO_GL" in summary["render"]["reason"]
     assert "summary.json" in capsys.readouterr().out
+
+
+def test_transition_steps_synthetic():
+    """Step table of a [schedule] run: set 0 before switch_time, then one more per heel strike, capped."""
+    t = np.arange(0.0, 4.0, 0.01)
+    # alternating feet, a heel strike every 0.5 s (each foot airborne 0.3 s before its strike)
+    contact = np.ones((len(t), 2))
+    for k, ts in enumerate(np.arange(0.5, 4.0, 0.5)):
+        air = (t >= ts - 0.3) & (t < ts)
+        contact[air, k % 2] = 0.0
+    com = np.stack([1.2 * t, np.zeros_like(t), np.ones_like(t)], axis=1)
+    yaw = np.where(t > 2.0, 0.1 * (t - 2.0), 0.0)
+    trunk = np.stack([np.zeros_like(t), np.zeros_like(t), yaw], axis=1)
+    tr = SimpleNamespace(t=t, contact=contact, com=com, trunk=trunk)
+    rows = report.transition_steps(tr, switch_time=1.2, n_sets=4, min_swing=0.1)
+    starts = [round(r["t_start_s"], 2) for r in rows]
+    assert starts == [0.5, 1.0, 1.5, 2.0, 2.5, 3.0]
+    assert [r["set"] for r in rows] == [0, 0, 1, 2, 3, 3]  # strikes at 1.5, 2.0, 2.5 s start sets 1, 2, 3
+    assert all(abs(r["speed_mps"] - 1.2) < 1e-6 for r in rows)
+    assert rows[-1]["heading_deg"] == pytest.approx(np.degrees(0.1), abs=1e-6)
