@@ -7,12 +7,14 @@
 source benchmarks/gpu_setup.sh || exit 1
 # (not --xla_gpu_deterministic_ops: its cost on MJX scatters was not measured; GPU resume is then not bitwise)
 job=$1; limit=${2:-450}
-sweep() {
-  res=experiments/results/sweep_$1; resume=""; [ -d $res ] && resume="--resume"
-  python -m reflexjax.cli sweep experiments/sweep_$1.toml --no-finish --time-limit $limit $resume \
+sweep() {  # works in runs/ (git-ignored, so it survives between calls while the machine stays warm)
+  res=runs/sweep_$1; resume=""
+  [ ! -d $res ] && [ -d experiments/results/sweep_$1 ] && mkdir -p runs && cp -r experiments/results/sweep_$1 $res
+  [ -d $res ] && resume="--resume"
+  python -m reflexjax.cli sweep experiments/sweep_$1.toml --out $res --no-finish --time-limit $limit $resume \
     > $OUT/sweep_$1.json 2> $OUT/sweep_$1.err
   tail -3 $OUT/sweep_$1.err
-  tar czf $OUT/sweep_$1.tgz $res
+  tar czf $OUT/sweep_$1.tgz -C runs sweep_$1  # extract with: tar xzf sweep_X.tgz -C experiments/results
 }
 bench() {
   python benchmarks/bench_sweep.py experiments/sweep_flat.toml --runs walk_0p8,walk_1p8,slope_up_8,slope_down_24 \
