@@ -49,12 +49,14 @@ def main() -> None:
         sw = Sweep(runs, Path(tmp) / "sweep")
         walls = _time_sweep(sw)
         res["sweep"] = {"compile_and_first_s": walls[0], "median_generation_s": float(np.median(walls[1:])),
+                        "generation_walls_s": walls,
                         "worlds": sum(r.cfg.optimizer.population * r.cfg.evaluation.scenarios for r in runs)}
         alone = {}
         for r in runs:
             opt = Optimizer(r.cfg, Path(tmp) / r.name)
             w = _time_single(opt, a.generations + 1)
-            alone[r.name] = {"compile_and_first_s": w[0], "median_generation_s": float(np.median(w[1:]))}
+            alone[r.name] = {"compile_and_first_s": w[0], "median_generation_s": float(np.median(w[1:])),
+                             "generation_walls_s": w}
         res["one_after_another"] = alone
     seq = sum(v["median_generation_s"] for v in alone.values())
     res["sequential_generation_s"] = seq

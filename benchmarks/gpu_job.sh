@@ -18,7 +18,7 @@ sweep() {  # works in runs/ (git-ignored, so it survives between calls while the
 }
 bench() {
   python benchmarks/bench_sweep.py experiments/sweep_flat.toml --runs walk_0p8,walk_1p8,slope_up_8,slope_down_24 \
-    --population 16 --duration 10 --generations 2 --out $OUT/sweep_bench.json 2> $OUT/bench.err | tail -5
+    --population 16 --duration 10 --generations 3 --out $OUT/sweep_bench.json 2> $OUT/bench.err | tail -5
 }
 case $job in
   flat|terrain|all) sweep $job ;;

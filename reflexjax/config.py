@@ -35,6 +35,7 @@ class BodyCfg:
     variant: str = "3d"  # "3d" or "2d" (sagittal)
     timestep: float = 0.0005  # s, control = physics step; must realise every delay of spec §3
     muscle_substeps: int = 5  # 0.1 ms explicit muscle sub-steps at the 0.5 ms default step (docs/muscle.md)
+    muscle_unroll: int = 1  # sub-steps unrolled per loop iteration (muscle_substeps = one fused loop body; GPU)
     solver: str = "Newton"
     iterations: int = 4
     ls_iterations: int = 8
@@ -225,6 +226,8 @@ def validate(cfg: Config, base_dir: Path | None = None) -> None:
             bad("body", "timestep", f"= {b.timestep * 1e3:g} ms: {err}")
     if b.muscle_substeps < 1:
         bad("body", "muscle_substeps", f"must be >= 1, got {b.muscle_substeps}")
+    if not 1 <= b.muscle_unroll <= b.muscle_substeps:
+        bad("body", "muscle_unroll", f"must be in [1, muscle_substeps = {b.muscle_substeps}], got {b.muscle_unroll}")
     if b.solver not in ("Newton", "CG"):
         bad("body", "solver", f"must be 'Newton' or 'CG', got {b.solver!r}")
     if b.iterations < 1 or b.ls_iterations < 1:

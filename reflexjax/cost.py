@@ -69,15 +69,16 @@ def cost_heading(s: Summary, v_tgt: jax.Array | float, yaw_weight: float, headin
 
         J_c = 100 | ‖v_avg‖ − v_tgt | + C_E + yaw_weight · max(0, ψ_tgt − Δψ)
 
-    with Δψ the heading change over the whole run (rad, left > 0) and ψ_tgt = ``heading_tgt`` (rad): the
-    walker must end in steady walking (six steady steps, in any direction) having turned by ψ_tgt.
+    with Δψ the walking direction of the last six steady steps, atan2 of v_avg (rad, left > 0; the model
+    starts walking along +x), and ψ_tgt = ``heading_tgt`` (rad): the walker must end in steady walking
+    having turned its path by ψ_tgt. (Not the trunk yaw: it swings by ±15° within every step.)
     Branches (a), (b) and the ordering guarantee are those of :func:`cost_eqn1`.
     """
     v_tgt = jnp.asarray(v_tgt, jnp.float32)
     a = 2 * c0 - jnp.clip(s.distance, -X_MAX, X_MAX)
     b = c0 + jnp.clip(s.d_steady, 0.0, D_MAX)
     speed = jnp.linalg.norm(s.v_avg, axis=-1)
-    short = yaw_weight * jnp.maximum(heading_tgt - s.heading_change, 0.0)
+    short = yaw_weight * jnp.maximum(heading_tgt - s.walk_direction, 0.0)
     c = jnp.clip(100.0 * jnp.abs(speed - v_tgt) + s.cost_of_transport + short, 0.0, c0 - 1.0)
     j = jnp.where(s.fell, a, jnp.where(s.steady, c, b))
     return jnp.where(jnp.isfinite(j), j, WORST)

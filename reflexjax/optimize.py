@@ -37,7 +37,8 @@ CKPT_DIR = "checkpoints"
 
 def rollout_config(cfg: Config) -> RolloutConfig:
     e = cfg.evaluation
-    return RolloutConfig(duration=e.duration, muscle_substeps=cfg.body.muscle_substeps, chunk=e.chunk,
+    return RolloutConfig(duration=e.duration, muscle_substeps=cfg.body.muscle_substeps,
+                         muscle_unroll=cfg.body.muscle_unroll, chunk=e.chunk,
                          m4_wiring=cfg.controller.m4_wiring, metabolic=e.metabolic, fall_height=e.fall_height,
                          switch_time=cfg.schedule.switch_time)
 
@@ -111,6 +112,7 @@ class GenStats:
     steps_per_s: float
     restart: int
     population: int
+    device: str = ""
 
 
 def output_dir(out: Path) -> Path:
@@ -221,7 +223,10 @@ class Optimizer:
     def init_state(self, population: int, restart: int, mean: jax.Array):
         strat, sparams = self.strategy(population)
         key = jax.random.fold_in(jax.random.fold_in(jax.random.key(self.cfg.run.seed), restart), 10**6)
-        return strat.init(key, mean, sparams)
+        # strong types: evosax's init leaves some scalars weakly typed and tell returns them strong, which
+        # would compile the generation function twice (≈ 35 s on the GPU per run start)
+        return jax.tree.map(lambda x: jnp.array(x, dtype=x.dtype) if isinstance(x, jax.Array) else x,
+                            strat.init(key, mean, sparams))
 
     def key(self, restart: int, generation: int) -> jax.Array:
         return jax.random.fold_in(jax.random.fold_in(jax.random.key(self.cfg.run.seed), restart), generation)
@@ -303,6 +308,8 @@ class Optimizer:
         host["generation"] += 1
         host["gen_in_restart"] += 1
         host["wall_s"] += wall
+        if stats.device not in host.setdefault("devices", []):
+            host["devices"].append(stats.device)
         with (self.out / LOG_NAME).open("a") as f:
             f.write(json.dumps(dataclasses.asdict(stats)) + "\n")
         self._maybe_restart(host, state, stats)
@@ -357,6 +364,7 @@ class Optimizer:
             best_speed=float(np.asarray(summ.speed)[i]),
             best_cot=nan_safe(float(np.asarray(summ.cost_of_transport)[i])),
             wall_s=wall, steps_per_s=steps / max(wall, 1e-9), restart=host["restart"], population=len(fit),
+            device=device_name(),
         )
 
     def _maybe_restart(self, host, state, stats: GenStats) -> None:
@@ -443,7 +451,8 @@ class Optimizer:
             "metabolic_model": self.cfg.evaluation.metabolic,
             "generations": host["generation"], "population": self.cfg.optimizer.population,
             "strategy": self.cfg.optimizer.strategy, "restarts": host["restart"],
-            "wall_time_s": host["wall_s"], "device": device_name(), "config": self.cfg.source,
+            "wall_time_s": host["wall_s"], "optimisation_devices": host.get("devices", []),
+            "final_selection_device": device_name(), "config": self.cfg.source,
             "best_cost_during_run": host["best_cost"], "selected_candidate": chosen, "candidates": rows,
         }
         (self.out / "summary.json").write_text(json.dumps(summary, indent=2))
@@ -478,6 +487,7 @@ def summary_dict(s: Summary, v_tgt: float, cost_kind: str = "eqn1", yaw_weight: 
         "cost_of_transport": f(s.cost_of_transport), "cot_total": f(s.cot_total), "energy_J": f(s.energy),
         "d_steady_m": f(s.d_steady), "cost": cost, "cost_branch": _branch_name(cost), "v_tgt": v_tgt,
         "yaw_rate_rad_s": f(yaw_rate), "heading_change_deg": f(np.degrees(np.asarray(s.heading_change))),
+        "walking_direction_deg": f(np.degrees(np.asarray(s.walk_direction))) if bool(s.steady) else None,
         "turn_radius_m": (nan_safe(speed / abs(yaw_rate)) if bool(s.steady) and abs(yaw_rate) > 1e-3 else None),
     }
 

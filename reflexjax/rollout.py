@@ -39,6 +39,7 @@ class RolloutConfig:
 
     duration: float = 20.0  # s of simulated time per evaluation
     muscle_substeps: int = 5  # explicit muscle sub-steps per control step (0.1 ms at 0.5 ms, docs/muscle.md)
+    muscle_unroll: int = 1  # sub-steps per iteration of the muscle loop (= muscle_substeps: no inner loop)
     chunk: float = 1.0  # s per scan chunk between early-stop checks
     m4_wiring: str = "sg_code"
     metabolic: str = "umberger2003"
@@ -112,7 +113,8 @@ class Summary:
     energy: jax.Array  # J
     d_steady: jax.Array  # mean landmark-distance sum of the last six steps (m)
     yaw_rate: jax.Array  # rad/s, heading change over the last six steady steps (left turn > 0; 0 if unsteady)
-    heading_change: jax.Array  # rad, total heading change over the run
+    heading_change: jax.Array  # rad, trunk yaw at the end minus at the start (instantaneous: swings ±15° per step)
+    walk_direction: jax.Array  # rad, direction of v_avg over the last six steady steps (0 = +x; 0 if unsteady)
     steps_executed: jax.Array  # control steps the batched call computed for this world (alive or not)
 
 
@@ -305,7 +307,7 @@ class Rollout:
             stim_now = out.stim
         eff_line, stim_d = dl.delay_step(st.eff, stim_now.reshape(22))
         stim_d = stim_d.reshape(2, 11)
-        mstate, mout = mus.step(st.muscle, stim_d, s.phi, s.dphi, dt, cfg.muscle_substeps)
+        mstate, mout = mus.step(st.muscle, stim_d, s.phi, s.dphi, dt, cfg.muscle_substeps, cfg.muscle_unroll)
         tau = mout.torque + soft_limit_torque(s.phi, s.dphi)
         push_on = (time_now >= scn.push_t0) & (time_now < scn.push_t1)
         # the push acts at the pelvis (trunk frame origin, hip height); MuJoCo applies xfrc at the body CoM,
@@ -403,6 +405,7 @@ class Rollout:
             steady=steady, steps=m.n_td, v_avg=v_avg, speed=speed,
             cost_of_transport=jnp.where(steady, cot_steady, cot_total), cot_total=cot_total, energy=m.energy,
             d_steady=jnp.mean(m.dist_ring), yaw_rate=yaw_rate, heading_change=m.yaw - m.yaw0,
+            walk_direction=jnp.where(steady, jnp.arctan2(v_avg[1], v_avg[0]), 0.0),
             steps_executed=m.steps if executed is None else executed,
         )
 

@@ -41,7 +41,7 @@ def test_smoke_outputs(smoke_runs):
     assert raw.shape == (82,)
     summ = json.loads((a / "summary.json").read_text())
     for key in ("fell", "distance_m", "steady", "speed_mps", "cost_of_transport", "cost", "generations",
-                "wall_time_s", "device", "metabolic_model"):
+                "wall_time_s", "optimisation_devices", "final_selection_device", "metabolic_model"):
         assert key in summ
     assert summ["generations"] == 2 and summ["metabolic_model"] == "umberger2003"
     assert summ["best_cost_during_run"] == pytest.approx(min(r["best"] for r in log), rel=1e-6)

@@ -52,7 +52,7 @@ def test_nan_world_falls_and_poisons_nothing(batch_result):
 def _summary(**kw) -> Summary:
     base = dict(fell=False, diverged=False, fall_time=20.0, duration=20.0, distance=24.0, steady=True, steps=30,
                 v_avg=np.array([1.2, 0.0]), speed=1.2, cost_of_transport=5.0, cot_total=5.0, energy=1.0,
-                d_steady=0.05, yaw_rate=0.0, heading_change=0.0, steps_executed=1)
+                d_steady=0.05, yaw_rate=0.0, heading_change=0.0, walk_direction=0.0, steps_executed=1)
     base.update(kw)
     return Summary(**{k: jnp.asarray(v) for k, v in base.items()})
 
@@ -76,6 +76,24 @@ def test_cost_eqn1_ordering_and_values():
     assert float(cost_eqn1(best_a, 1.2)) >= 2 * C0 - X_MAX > C0 + D_MAX
     nan = _summary(fell=True, distance=np.nan)
     assert np.isfinite(float(cost_eqn1(nan, 1.2)))
+
+
+def test_cost_heading_uses_walking_direction():
+    """Direction change cost (docs/unsteady.md): the path direction of the last six steps, not the trunk yaw."""
+    from reflexjax.cost import cost_for
+
+    tgt = np.radians(50.0)
+    turned = _summary(v_avg=np.array([1.2 * np.cos(0.5), 1.2 * np.sin(0.5)]), walk_direction=0.5,
+                      heading_change=1.5)  # trunk yaw at the end is irrelevant
+    assert float(cost_for("heading", turned, 1.2, 100.0, 50.0)) == pytest.approx(5.0 + 100 * (tgt - 0.5), rel=1e-5)
+    past = _summary(walk_direction=1.0)
+    assert float(cost_for("heading", past, 1.2, 100.0, 50.0)) == pytest.approx(5.0, rel=1e-5)
+    right = _summary(walk_direction=-0.2)  # a right turn is further from a left target than straight walking
+    assert float(cost_for("heading", right, 1.2, 100.0, 50.0)) == pytest.approx(5.0 + 100 * (tgt + 0.2), rel=1e-5)
+    fell = _summary(fell=True, steady=False, distance=3.0)
+    assert float(cost_for("heading", fell, 1.2, 100.0, 50.0)) == pytest.approx(2 * C0 - 3.0)
+    unsteady = _summary(steady=False, d_steady=0.7)
+    assert float(cost_for("heading", unsteady, 1.2, 100.0, 50.0)) == pytest.approx(C0 + 0.7)
 
 
 def test_schedule_switches_at_heel_strikes(smoke_cfg, batch_result):

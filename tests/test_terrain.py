@@ -118,6 +118,7 @@ def test_bad_terrain_configs(terrain, msg):
     ({"schedule": {"switch_time": 2.0}, "controller": {"asymmetric": True}}, "asymmetric"),
     ({"evaluation": {"cost": "yaw"}}, r"\[evaluation\] cost"),
     ({"evaluation": {"cost": "heading", "heading_tgt": 270.0}}, "heading_tgt"),
+    ({"body": {"muscle_substeps": 5, "muscle_unroll": 6}}, "muscle_unroll"),
 ])
 def test_bad_schedule_configs(data, msg, tmp_path):
     """Unsteady-behaviour configs ([schedule], spec §8) are validated like every other section."""
