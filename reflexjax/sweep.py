@@ -116,7 +116,8 @@ def _compiled_part(cfg: cfgmod.Config) -> dict[str, Any]:
     ic = dataclasses.asdict(cfg.initial)
     ic.pop("speed")
     return {"body": dataclasses.asdict(cfg.body), "rollout": dataclasses.asdict(rollout_config(cfg)),
-            "initial (except speed)": ic, "run": {"devices": cfg.run.devices}}
+            "initial (except speed)": ic, "run": {"devices": cfg.run.devices},
+            "schedule": {"steps": cfg.schedule.steps if cfg.schedule.active else 0}}
 
 
 def _check_compatible(runs: list[SweepRun], p: Path) -> None:
