@@ -22,6 +22,16 @@ D_MAX = 1.0e4  # d_steady band (m): (b) ∈ [c0, c0 + D_MAX]
 WORST = 2 * C0 + X_MAX
 
 
+def _eqn1(s: Summary, c_steady: jax.Array, c0: float) -> jax.Array:
+    """Branches (a) fall, (b) not steady of eqn (1) around a steady-branch value ``c_steady`` (clipped to
+    [0, c0 − 1]); any non-finite result becomes :data:`WORST`."""
+    a = 2 * c0 - jnp.clip(s.distance, -X_MAX, X_MAX)
+    b = c0 + jnp.clip(s.d_steady, 0.0, D_MAX)
+    c = jnp.clip(c_steady, 0.0, c0 - 1.0)
+    j = jnp.where(s.fell, a, jnp.where(s.steady, c, b))
+    return jnp.where(jnp.isfinite(j), j, WORST)
+
+
 def cost_eqn1(s: Summary, v_tgt: jax.Array | float, c0: float = C0) -> jax.Array:
     """Eqn (1) for one summary (or a batch); ``v_tgt`` is the forward target speed (m/s) or a 2-vector.
 
@@ -30,11 +40,7 @@ def cost_eqn1(s: Summary, v_tgt: jax.Array | float, c0: float = C0) -> jax.Array
     v_tgt = jnp.asarray(v_tgt, jnp.float32)
     if v_tgt.ndim == 0:
         v_tgt = jnp.stack([v_tgt, 0.0 * v_tgt])
-    a = 2 * c0 - jnp.clip(s.distance, -X_MAX, X_MAX)
-    b = c0 + jnp.clip(s.d_steady, 0.0, D_MAX)
-    c = jnp.clip(100.0 * jnp.linalg.norm(s.v_avg - v_tgt, axis=-1) + s.cost_of_transport, 0.0, c0 - 1.0)
-    j = jnp.where(s.fell, a, jnp.where(s.steady, c, b))
-    return jnp.where(jnp.isfinite(j), j, WORST)
+    return _eqn1(s, 100.0 * jnp.linalg.norm(s.v_avg - v_tgt, axis=-1) + s.cost_of_transport, c0)
 
 
 def branch(cost: jax.Array, c0: float = C0) -> jax.Array:
@@ -54,13 +60,9 @@ def cost_turn(s: Summary, v_tgt: jax.Array | float, yaw_weight: float, c0: float
     ordering guarantee are those of :func:`cost_eqn1`.
     """
     v_tgt = jnp.asarray(v_tgt, jnp.float32)
-    a = 2 * c0 - jnp.clip(s.distance, -X_MAX, X_MAX)
-    b = c0 + jnp.clip(s.d_steady, 0.0, D_MAX)
     speed = jnp.linalg.norm(s.v_avg, axis=-1)
     turn = yaw_weight * (YAW_MAX - jnp.minimum(s.yaw_rate, YAW_MAX))
-    c = jnp.clip(100.0 * jnp.abs(speed - v_tgt) + s.cost_of_transport + turn, 0.0, c0 - 1.0)
-    j = jnp.where(s.fell, a, jnp.where(s.steady, c, b))
-    return jnp.where(jnp.isfinite(j), j, WORST)
+    return _eqn1(s, 100.0 * jnp.abs(speed - v_tgt) + s.cost_of_transport + turn, c0)
 
 
 def cost_heading(s: Summary, v_tgt: jax.Array | float, yaw_weight: float, heading_tgt: float,
@@ -75,13 +77,9 @@ def cost_heading(s: Summary, v_tgt: jax.Array | float, yaw_weight: float, headin
     Branches (a), (b) and the ordering guarantee are those of :func:`cost_eqn1`.
     """
     v_tgt = jnp.asarray(v_tgt, jnp.float32)
-    a = 2 * c0 - jnp.clip(s.distance, -X_MAX, X_MAX)
-    b = c0 + jnp.clip(s.d_steady, 0.0, D_MAX)
     speed = jnp.linalg.norm(s.v_avg, axis=-1)
     short = yaw_weight * jnp.maximum(heading_tgt - s.walk_direction, 0.0)
-    c = jnp.clip(100.0 * jnp.abs(speed - v_tgt) + s.cost_of_transport + short, 0.0, c0 - 1.0)
-    j = jnp.where(s.fell, a, jnp.where(s.steady, c, b))
-    return jnp.where(jnp.isfinite(j), j, WORST)
+    return _eqn1(s, 100.0 * jnp.abs(speed - v_tgt) + s.cost_of_transport + short, c0)
 
 
 def cost_for(kind: str, s: Summary, v_tgt: float, yaw_weight: float = 0.0, heading_tgt_deg: float = 0.0

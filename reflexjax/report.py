@@ -275,6 +275,7 @@ class TraceRun:
     every: int
     compile_s: float
     run_s: float
+    n_sets: int = 1  # parameter sets of a [schedule] run (before, transition sets, after)
 
 
 def rollout_key(cfg: Any, duration: float) -> Any:
@@ -351,13 +352,17 @@ def run_trace(cfg: Any, raw: np.ndarray, duration: float | None = None, status: 
     alive = np.asarray(tr.t) <= float(summ.duration) + 0.5 * ro.dt
     alive[0] = True
     tr = jax.tree.map(lambda a: a[alive], tr)
-    return TraceRun(rollout=ro, summary=summ, trace=tr, every=every, compile_s=t1 - t0, run_s=t2 - t1)
+    n_sets = int(x.shape[0]) if ro.switch_steps else 1
+    return TraceRun(rollout=ro, summary=summ, trace=tr, every=every, compile_s=t1 - t0, run_s=t2 - t1,
+                    n_sets=n_sets)
 
 
 def transition_steps(trace: Any, switch_time: float, n_sets: int, min_swing: float = MIN_SWING
                      ) -> list[dict[str, float]]:
     """Step-by-step record of a [schedule] run (docs/unsteady.md): one row per step between heel strikes of
-    either foot, with the parameter set in use, the step's mean CoM speed and the heading at its start.
+    either foot, with the parameter set in use, the step's mean CoM speed and the path direction (deg,
+    left > 0) of the CoM over the stride (two steps) ending with this step — per step, the lateral sway and
+    the trunk yaw (±15°) alternate from foot to foot.
 
     The set index counts the heel strikes at or after ``switch_time`` (set 0 before), as the rollout does;
     heel strikes are read from the trace (one row per ~5 ms), so a strike can be placed a row late.
@@ -366,15 +371,15 @@ def transition_steps(trace: Any, switch_time: float, n_sets: int, min_swing: flo
     contact = np.asarray(trace.contact)
     hs = sorted({int(i) for leg in range(contact.shape[1]) for i in heel_strikes(t, contact[:, leg], min_swing)})
     com = np.asarray(trace.com)[:, :2]
-    yaw = np.unwrap(np.asarray(trace.trunk)[:, 2])
     rows, k = [], 0
-    for a, b in zip(hs[:-1], hs[1:], strict=True):
+    for i, (a, b) in enumerate(zip(hs[:-1], hs[1:], strict=True)):
         if t[a] >= switch_time - 1e-9:
             k = min(k + 1, n_sets - 1)
         dt = t[b] - t[a]
+        d = com[b] - com[hs[i - 1] if i > 0 else a]
         rows.append({"t_start_s": float(t[a]), "duration_s": float(dt), "set": k,
                      "speed_mps": float(np.linalg.norm(com[b] - com[a]) / max(dt, 1e-9)),
-                     "heading_deg": float(np.degrees(yaw[a] - yaw[0]))})
+                     "direction_deg": float(np.degrees(np.arctan2(d[1], d[0])))})
     return rows
 
 
@@ -462,8 +467,10 @@ def _transition_figure(path: Path, trace: Any, steps: Sequence[Mapping[str, floa
     ts = [r["t_start_s"] + 0.5 * r["duration_s"] for r in steps]
     a1.plot(ts, [r["speed_mps"] for r in steps], "o-", color="k", ms=3)
     a1.set_ylabel("step speed (m/s)")
-    a2.plot(t, yaw - yaw[0], color="k", lw=1)
-    a2.set_ylabel("trunk heading (deg)")
+    a2.plot(t, yaw - yaw[0], color="0.6", lw=1, label="trunk yaw")
+    a2.plot(ts, [r["direction_deg"] for r in steps], "o-", color="k", ms=3, label="path direction (stride)")
+    a2.set_ylabel("deg (left > 0)")
+    a2.legend(fontsize=8, loc="upper left")
     a2.set_xlabel("time (s)")
     for ax in (a1, a2):
         ax.axvline(switch_time, color="r", ls="--", lw=1)
@@ -565,8 +572,7 @@ def write_report(out: str | Path, run: TraceRun, v_tgt: float, leg: int = 0,
     sw = float(run.rollout.cfg.switch_time)
     steps = None
     if sw > 0:  # a [schedule] run: the step-by-step transition
-        n_sets = int(meta.get("n_sets", 0)) if meta else 0
-        steps = transition_steps(tr, sw, n_sets or 10**6, min_swing)
+        steps = transition_steps(tr, sw, run.n_sets, min_swing)
         _transition_figure(out / "transition.png", tr, steps, sw)
         names.append("transition.png")
     _write_markdown(out / "summary.md", run, avg, r, ev, leg, dict(meta or {}), steps)
@@ -627,9 +633,10 @@ def _write_markdown(path: Path, run: TraceRun, avg: CycleAverage, r: Mapping[str
     lines += ["", "`cycle.csv` holds every normalised curve (mean over the cycles used, `_sd` = SD).", ""]
     if steps is not None:
         lines += ["## Parameter schedule, step by step", "", "![transition.png](transition.png)", "",
-                  "| step start (s) | duration (s) | set | speed (m/s) | heading (deg) |", "|---|---|---|---|---|"]
+                  "| step start (s) | duration (s) | set | speed (m/s) | path direction over the stride (deg) |",
+                  "|---|---|---|---|---|"]
         lines += [f"| {q['t_start_s']:.2f} | {q['duration_s']:.3f} | {q['set']} | {q['speed_mps']:.3f} | "
-                  f"{q['heading_deg']:.1f} |" for q in steps]
+                  f"{q['direction_deg']:.1f} |" for q in steps]
         lines.append("")
     path.write_text("\n".join(lines))
 
@@ -703,10 +710,8 @@ def report_command(source: str, out: str, config: str | None, duration: float | 
     """``reflexjax report SOURCE --out DIR``: one traced rollout → figures, summary.md, cycle.csv."""
     raw, cfg, params = load_source(source, config)
     run = run_trace(cfg, raw, duration)
-    meta = {"params": params, "config": cfg.source, "duration_s": run.rollout.cfg.duration}
-    if cfg.schedule.active:
-        meta["n_sets"] = cfg.schedule.n_sets
-    rep = write_report(out, run, cfg.evaluation.v_tgt, meta=meta)
+    rep = write_report(out, run, cfg.evaluation.v_tgt, meta={"params": params, "config": cfg.source,
+                                                             "duration_s": run.rollout.cfg.duration})
     _print_report(rep)
     return 0
 

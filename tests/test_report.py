@@ -175,13 +175,14 @@ def test_transition_steps_synthetic():
     for k, ts in enumerate(np.arange(0.5, 4.0, 0.5)):
         air = (t >= ts - 0.3) & (t < ts)
         contact[air, k % 2] = 0.0
-    com = np.stack([1.2 * t, np.zeros_like(t), np.ones_like(t)], axis=1)
-    yaw = np.where(t > 2.0, 0.1 * (t - 2.0), 0.0)
-    trunk = np.stack([np.zeros_like(t), np.zeros_like(t), yaw], axis=1)
-    tr = SimpleNamespace(t=t, contact=contact, com=com, trunk=trunk)
+    com = np.stack([1.2 * t, np.where(t > 2.0, 0.3 * (t - 2.0), 0.0), np.ones_like(t)], axis=1)  # veers left at 2 s
+    tr = SimpleNamespace(t=t, contact=contact, com=com)
     rows = report.transition_steps(tr, switch_time=1.2, n_sets=4, min_swing=0.1)
     starts = [round(r["t_start_s"], 2) for r in rows]
     assert starts == [0.5, 1.0, 1.5, 2.0, 2.5, 3.0]
     assert [r["set"] for r in rows] == [0, 0, 1, 2, 3, 3]  # strikes at 1.5, 2.0, 2.5 s start sets 1, 2, 3
-    assert all(abs(r["speed_mps"] - 1.2) < 1e-6 for r in rows)
-    assert rows[-1]["heading_deg"] == pytest.approx(np.degrees(0.1), abs=1e-6)
+    assert all(abs(r["speed_mps"] - 1.2) < 1e-6 for r in rows[:3])  # straight along x before 2 s
+    assert rows[1]["direction_deg"] == pytest.approx(0.0, abs=1e-9)
+    # the stride 2.5–3.5 s runs 1.2 m forward and 0.3 m left
+    assert rows[-1]["direction_deg"] == pytest.approx(np.degrees(np.arctan2(0.3, 1.2)), abs=1e-6)
+    assert rows[-1]["speed_mps"] == pytest.approx(np.hypot(1.2, 0.3), rel=1e-6)
