@@ -34,7 +34,8 @@ def main() -> None:
     ap.add_argument("--out")
     a = ap.parse_args()
     cfg = override(load_config(a.config), "evaluation", duration=a.duration)
-    raw = prm.load_json(init_params_path(cfg)) if init_params_path(cfg) else prm.default_raw()
+    start = init_params_path(cfg)
+    raw = prm.default_raw() if start is None else prm.load_json(start)
     pop = jnp.asarray(np.broadcast_to(raw, (a.batch, prm.N_PARAMS)), jnp.float32)
     rows = []
     for u in (int(x) for x in a.unroll.split(",")):

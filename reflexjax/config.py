@@ -198,11 +198,19 @@ def config_from_params_meta(path: str | Path) -> Config | None:
     data = meta.get("config") if isinstance(meta, dict) else None
     if not isinstance(data, dict):
         return None
-    data = {k: dict(v) for k, v in data.items() if isinstance(v, dict)}
-    data.setdefault("controller", {})["init_params"] = "default"  # the start point plays no part in evaluation
-    if "schedule" in data:  # a schedule's sets are in the file's own sequence
+    return from_recorded({k: v for k, v in data.items() if isinstance(v, dict)}, f"{path} (meta.config)")
+
+
+def from_recorded(data: dict[str, Any], source: str) -> Config:
+    """A config an optimisation recorded as plain data (``config.json``, ``meta.config``), for evaluating
+    its result: the search start (init_params) and a schedule's before/after files play no part then
+    (the parameters, and a schedule's whole sequence, are in the result), so their paths are dropped."""
+    data = {k: dict(v) if isinstance(v, dict) else v for k, v in data.items()}
+    if isinstance(data.setdefault("controller", {}), dict):
+        data["controller"]["init_params"] = "default"
+    if isinstance(data.get("schedule"), dict):
         data["schedule"].update(before="", after="")
-    return from_dict(data, source=f"{path} (meta.config)")
+    return from_dict(data, source=source)
 
 
 def validate(cfg: Config, base_dir: Path | None = None) -> None:

@@ -647,16 +647,11 @@ def _write_markdown(path: Path, run: TraceRun, avg: CycleAverage, r: Mapping[str
 def _config_from_data(data: Any, source: str) -> Any:
     """A config recorded as plain data by an optimisation run; its init_params is irrelevant here
     (the parameters come from the run), so a relative init_params path cannot fail validation."""
-    from reflexjax.config import from_dict
+    from reflexjax.config import from_recorded
 
     if not isinstance(data, dict):
         raise UserError(f"{source}: expected an object of config sections")
-    data = dict(data)
-    if isinstance(data.get("controller"), dict):
-        data["controller"] = {**data["controller"], "init_params": "default"}
-    if isinstance(data.get("schedule"), dict):  # a schedule's sets are in the parameter file's sequence
-        data["schedule"] = {**data["schedule"], "before": "", "after": ""}
-    return from_dict(data, source=source)
+    return from_recorded(data, source)
 
 
 def _config_from_json(path: Path) -> Any:
