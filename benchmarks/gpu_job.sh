@@ -2,6 +2,8 @@
 #   flat | terrain | all   reflexjax sweep experiments/sweep_JOB.toml --time-limit (resumes if its checkpoints
 #                          came along); all = every steady behaviour in one sweep (576 worlds per generation)
 #   all+bench              all, then bench
+#   (ONLY=run1,run2 restricts the sweep to those runs, e.g. while others advance on the CPU)
+#   unroll                 benchmarks/bench_unroll.py: rolled vs unrolled muscle sub-steps (+ 5 and 1 sub-steps)
 #   bench                  benchmarks/bench_sweep.py: 4 runs as one sweep vs one after another, same GPU
 # Results are tarred into $OUT (the device returns files at most two folders deep).
 source benchmarks/gpu_setup.sh || exit 1
@@ -11,7 +13,7 @@ sweep() {  # works in runs/ (git-ignored, so it survives between calls while the
   res=runs/sweep_$1; resume=""
   [ ! -d $res ] && [ -d experiments/results/sweep_$1 ] && mkdir -p runs && cp -r experiments/results/sweep_$1 $res
   [ -d $res ] && resume="--resume"
-  python -m reflexjax.cli sweep experiments/sweep_$1.toml --out $res --no-finish --time-limit $limit $resume \
+  python -m reflexjax.cli sweep experiments/sweep_$1.toml --out $res --no-finish --time-limit $limit $resume ${ONLY:+--only $ONLY} \
     > $OUT/sweep_$1.json 2> $OUT/sweep_$1.err
   tail -3 $OUT/sweep_$1.err
   tar czf $OUT/sweep_$1.tgz -C runs sweep_$1  # extract with: tar xzf sweep_X.tgz -C experiments/results
@@ -20,9 +22,14 @@ bench() {
   python benchmarks/bench_sweep.py experiments/sweep_flat.toml --runs walk_0p8,walk_1p8,slope_up_8,slope_down_24 \
     --population 16 --duration 10 --generations 3 --out $OUT/sweep_bench.json 2> $OUT/bench.err | tail -5
 }
+unroll() {
+  timeout 240 python benchmarks/bench_unroll.py experiments/walk_1p2_gpu.toml --batch 64 --duration 2 --unroll 1,25 \
+    --substeps 5,1 --out $OUT/unroll.json 2> $OUT/unroll.err | grep -v warp
+}
 case $job in
   flat|terrain|all) sweep $job ;;
   all+bench) sweep all; bench ;;
   bench) bench ;;
+  unroll) unroll ;;
 esac
 nvidia-smi --query-gpu=name --format=csv,noheader

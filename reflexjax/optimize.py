@@ -288,6 +288,16 @@ class Optimizer:
             if ck is not None:
                 host, state = self.load_checkpoint(ck)
                 _truncate_log(log_path, host["generation"])
+                changed = objective_changes(self.out / "config.json", self.cfg.to_dict())
+                if changed and np.isfinite(host["best_cost"]):
+                    # costs of the old objective do not rank against the new one: forget the best value (keep
+                    # its parameters as the incumbent), so that the first generation under the new one sets it
+                    print(f"{self.out.name}: objective changed since the checkpoint ({', '.join(changed)}); "
+                          "best cost so far reset", file=sys.stderr)
+                    host["best_cost"] = float("inf")
+                    host["best_restart_cost"] = float("inf")
+                    host.setdefault("objective_changes", []).append(
+                        {"generation": host["generation"], "changed": changed})
             else:
                 print(f"no checkpoint in {self._ckpt_path()}; starting fresh", file=sys.stderr)
                 resume = False
@@ -457,6 +467,34 @@ class Optimizer:
         }
         (self.out / "summary.json").write_text(json.dumps(summary, indent=2))
         return summary
+
+
+# sections and keys of the config that do not change what a cost value means (resume may change them)
+_NOT_OBJECTIVE = {"run", "optimizer"}
+_NOT_OBJECTIVE_KEYS = {("controller", "init_params"), ("body", "muscle_unroll")}
+
+
+def objective_changes(old_config: Path, new: dict[str, Any]) -> list[str]:
+    """``section.key`` entries whose values differ between a run's recorded ``config.json`` and ``new``,
+    among those that define the objective (all but [run], [optimizer], the start vector and pure
+    performance knobs). Empty when nothing changed or no record exists."""
+    try:
+        old = json.loads(old_config.read_text())
+    except (OSError, ValueError):
+        return []
+    new = json.loads(json.dumps(new))  # tuples -> lists, as recorded
+    out = []
+    for sec in sorted(set(old) | set(new)):
+        if sec in _NOT_OBJECTIVE:
+            continue
+        a, b = old.get(sec) or {}, new.get(sec) or {}
+        if not isinstance(a, dict) or not isinstance(b, dict):
+            if a != b:
+                out.append(sec)
+            continue
+        out += [f"{sec}.{k}" for k in sorted(set(a) | set(b))
+                if (sec, k) not in _NOT_OBJECTIVE_KEYS and a.get(k) != b.get(k)]
+    return out
 
 
 def device_name() -> str:

@@ -151,3 +151,18 @@ def test_restart_policy(smoke_cfg, smoke_rollout, tmp_path, mode):
         assert pops == [8, 16, 32]
     else:
         assert pops[0] == 8 and pops[2] == 32 and 2 <= pops[1] <= 16
+
+
+def test_objective_changes_ignores_optimizer_and_start(smoke_cfg, tmp_path):
+    """A resume that changes only optimizer settings keeps the best cost; one that changes
+    the objective (target speed) is reported, so that old best costs are not ranked against new ones."""
+    from reflexjax.config import override
+    from reflexjax.optimize import objective_changes
+
+    rec = tmp_path / "config.json"
+    rec.write_text(json.dumps(smoke_cfg.to_dict()))
+    assert objective_changes(rec, override(smoke_cfg, "optimizer", generations=99).to_dict()) == []
+    assert objective_changes(rec, override(smoke_cfg, "optimizer", sigma0=0.2).to_dict()) == []
+    new = override(smoke_cfg, "evaluation", v_tgt=smoke_cfg.evaluation.v_tgt + 0.3)
+    assert objective_changes(rec, new.to_dict()) == ["evaluation.v_tgt"]
+    assert objective_changes(tmp_path / "missing.json", new.to_dict()) == []
