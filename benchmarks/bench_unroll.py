@@ -3,8 +3,9 @@
     python benchmarks/bench_unroll.py experiments/walk_1p2_gpu.toml --batch 64 --duration 2 --unroll 1,25
 
 ``--substeps 5,1`` adds coarser muscle sub-steps as a timing reference (how much of a control step the
-muscle loop costs). Per setting: compile time, then the median of 3 calls of one batched rollout (block_until_ready), ms per
-control step and world-steps/s, and the distance of world 0 (rounding differs between the two loops).
+muscle loop costs). Per setting: compile time, then the median of 3 calls of one batched rollout
+(block_until_ready), ms per control step and world-steps/s, and the distance of world 0 (rounding differs
+between the two loops).
 """
 
 from __future__ import annotations
@@ -56,7 +57,8 @@ def main() -> None:
             walls.append(time.perf_counter() - t0)
         w = float(np.median(walls))
         steps = int(np.asarray(s.steps_executed)[0])
-        rows.append({"muscle_substeps": n, "unroll": u, "compile_and_first_s": first, "median_s": w, "ms_per_step": 1e3 * w / steps,
+        rows.append({"muscle_substeps": n, "unroll": u, "compile_and_first_s": first, "median_s": w,
+                     "ms_per_step": 1e3 * w / steps,
                      "world_steps_per_s": a.batch * steps / w, "distance_world0": float(np.asarray(s.distance)[0]),
                      "fell_world0": bool(np.asarray(s.fell)[0])})
         print(json.dumps(rows[-1]), flush=True)
