@@ -5,6 +5,11 @@
 #   (ONLY=run1,run2 restricts the sweep to those runs, e.g. while others advance on the CPU)
 #   unroll                 benchmarks/bench_unroll.py: rolled vs unrolled muscle sub-steps (+ 5 and 1 sub-steps)
 #   bench                  benchmarks/bench_sweep.py: 4 runs as one sweep vs one after another, same GPU
+#   split                  issue 5's split study: stage A (sweep_split.toml, populations 16/64/256 from the
+#                          starting vector, each stops at its first target generation), then stage B
+#                          (sweep_split_b.toml) from the stage-A run that got there in the least wall time;
+#                          resumes both from runs/ (carry runs/ or rerun on the warm machine); A_LIMIT=S gives
+#                          stage A at most S of the limit (e.g. A_LIMIT=1 once a run has reached its target)
 # Results are tarred into $OUT (the device returns files at most two folders deep).
 source benchmarks/gpu_setup.sh || exit 1
 # (not --xla_gpu_deterministic_ops: its cost on MJX scatters was not measured; GPU resume is then not bitwise)
@@ -26,10 +31,21 @@ unroll() {
   timeout 240 python benchmarks/bench_unroll.py experiments/walk_1p2_gpu.toml --batch 64 --duration 2 --unroll 1,25 \
     --substeps 5,1 --out $OUT/unroll.json 2> $OUT/unroll.err | grep -v warp
 }
+split() {
+  t0=$SECONDS
+  python -m reflexjax.cli sweep experiments/sweep_split.toml --resume --time-limit ${A_LIMIT:-$limit} > $OUT/split_a.json 2> $OUT/split_a.err
+  grep -v warp $OUT/split_a.err | tail -3
+  python benchmarks/split_pick.py runs/sweep_split runs/split_a > $OUT/split_pick.txt && cat $OUT/split_pick.txt \
+    && python -m reflexjax.cli sweep experiments/sweep_split_b.toml --resume --time-limit $((limit - SECONDS + t0)) \
+         > $OUT/split_b.json 2> $OUT/split_b.err
+  grep -v warp $OUT/split_b.err 2>/dev/null | tail -3
+  tar czf $OUT/split.tgz runs/sweep_split runs/split_a runs/sweep_split_b 2>/dev/null  # extract: tar xzf split.tgz
+}
 case $job in
   flat|terrain|all) sweep $job ;;
   all+bench) sweep all; bench ;;
   bench) bench ;;
   unroll) unroll ;;
+  split) split ;;
 esac
 nvidia-smi --query-gpu=name --format=csv,noheader

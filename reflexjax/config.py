@@ -84,6 +84,7 @@ class OptCfg:
     learning_rate: float = 0.05  # open_es: optax Adam learning rate
     final_samples: int = 0  # populations drawn from the final distribution for the final selection
     final_speed_tol: float = 0.05  # m/s: final selection prefers steady sets this close to v_tgt
+    stop_at_target: bool = False  # end at the first generation whose best is steady within final_speed_tol
 
 
 @dataclasses.dataclass(frozen=True)

@@ -325,9 +325,22 @@ class Optimizer:
         self._maybe_restart(host, state, stats)
         if host.pop("_reset", False):
             state = self.init_state(host["population"], host["restart"], jnp.asarray(host["best_params"]))
-        if host["generation"] % self.cfg.optimizer.checkpoint_every == 0 or host["generation"] == total:
+        hit = self.cfg.optimizer.stop_at_target and "target_generation" not in host and self.at_target(stats)
+        if hit:  # the population/generation split study (issue 5): how long to the first target gait
+            host["target_generation"], host["target_wall_s"] = host["generation"], host["wall_s"]
+        if host["generation"] % self.cfg.optimizer.checkpoint_every == 0 or host["generation"] == total or hit:
             self.save_checkpoint(host, state)
         return state, stats
+
+    def at_target(self, stats: GenStats) -> bool:
+        """The generation's best individual walks steadily (branch (c) of eqn (1) in every scenario) within
+        ``final_speed_tol`` of v_tgt: the in-batch test of ``optimizer.stop_at_target``."""
+        return bool(stats.best < C0) and abs(stats.best_speed - self.v_tgt) <= self.cfg.optimizer.final_speed_tol
+
+    @staticmethod
+    def done(host: dict[str, Any], total: int) -> bool:
+        """All generations run, or the target reached under ``stop_at_target``."""
+        return host["generation"] >= total or "target_generation" in host
 
     def run(self, generations: int | None = None, resume: bool = False, progress: bool | None = None,
             stop_after: int | None = None, finish: bool = True) -> dict[str, Any]:
@@ -339,7 +352,7 @@ class Optimizer:
         bar = _Progress(total, host["generation"], progress)
         done_here = 0
         try:
-            while host["generation"] < total:
+            while not self.done(host, total):
                 strat, sparams, gen = self.gen_fn(host["population"])
                 t0 = time.perf_counter()
                 state, pop, fit, summ = gen(state, self.key(host["restart"], host["gen_in_restart"]))
@@ -352,7 +365,7 @@ class Optimizer:
                     break
         finally:
             bar.close()
-        if host["generation"] >= total:
+        if self.done(host, total):
             if not finish:
                 return {"generations": host["generation"], "finished": False}
             return self.finish(host, state)
@@ -465,6 +478,9 @@ class Optimizer:
             "final_selection_device": device_name(), "config": self.cfg.source,
             "best_cost_during_run": host["best_cost"], "selected_candidate": chosen, "candidates": rows,
         }
+        if self.cfg.optimizer.stop_at_target:
+            summary["target_generation"] = host.get("target_generation")
+            summary["target_wall_s"] = host.get("target_wall_s")
         (self.out / "summary.json").write_text(json.dumps(summary, indent=2))
         return summary
 

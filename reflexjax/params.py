@@ -433,12 +433,18 @@ def validate(raw: np.ndarray | Sequence[Any], source: str = "parameters") -> np.
             x = row[i]
             if not math.isfinite(x):
                 raise UserError(f"{source}: parameter {s.name}{side} is not finite ({x})")
-            if not s.lower <= x <= s.upper:
+            # a bound clipped in float32 (the optimiser's clip_raw) may sit one float32 ulp outside the
+            # float64 bound: accept that much and snap it onto the bound
+            tol_lo, tol_hi = (_F32_TOL * max(1.0, abs(b)) for b in (s.lower, s.upper))
+            if not s.lower - tol_lo <= x <= s.upper + tol_hi:
                 raise UserError(
                     f"{source}: parameter {s.name}{side} = {x:g} is outside its bounds "
                     f"[{s.lower:g}, {s.upper:g}]"
                 )
-    return p
+    return np.clip(p, LOWER, UPPER)
+
+
+_F32_TOL = 2.0 * float(np.finfo(np.float32).eps)  # relative slack of validate's bounds check
 
 
 def _short(value: Any) -> str:

@@ -196,7 +196,7 @@ class Sweep:
         done_here = 0
         while True:
             active = tuple((i, hosts[i]["population"]) for i, r in enumerate(self.runs)
-                           if status[r.name] == "running" and hosts[i]["generation"] < r.generations)
+                           if status[r.name] == "running" and not Optimizer.done(hosts[i], r.generations))
             if not active:
                 break
             fn = self._gen(active)
@@ -234,7 +234,7 @@ class Sweep:
             if status[r.name] != "running":
                 results[r.name] = {"status": status[r.name]}
                 continue
-            if h["generation"] < r.generations:
+            if not Optimizer.done(h, r.generations):
                 results[r.name] = {"status": "interrupted", "generation": h["generation"]}
                 continue
             if not finish:

@@ -166,3 +166,31 @@ def test_objective_changes_ignores_optimizer_and_start(smoke_cfg, tmp_path):
     new = override(smoke_cfg, "evaluation", v_tgt=smoke_cfg.evaluation.v_tgt + 0.3)
     assert objective_changes(rec, new.to_dict()) == ["evaluation.v_tgt"]
     assert objective_changes(tmp_path / "missing.json", new.to_dict()) == []
+
+
+def test_stop_at_target_ends_at_first_target_generation(smoke_cfg, smoke_rollout, tmp_path):
+    """optimizer.stop_at_target: the run ends (and checkpoints) at the first generation whose best is
+    steady (branch (c)) within final_speed_tol of v_tgt; a steady best at the wrong speed does not count."""
+    from types import SimpleNamespace
+
+    from reflexjax.config import override
+
+    cfg = override(smoke_cfg, "optimizer", stop_at_target=True, checkpoint_every=50)
+    opt = Optimizer(cfg, tmp_path, rollout=smoke_rollout[0])
+    host, state = opt.start(resume=False)
+    pop = np.tile(np.asarray(opt.x0), (4, 1))
+    v = cfg.evaluation.v_tgt
+
+    def gen(best_cost, best_speed):
+        summ = SimpleNamespace(steps_executed=np.ones(4), fell=np.zeros(4, bool), steady=np.ones(4, bool),
+                               speed=np.array([best_speed, v, v, v]), cost_of_transport=np.ones(4))
+        return opt.record(host, state, pop, np.array([best_cost, 1e5 + 1, 1e5 + 2, 2e5]), summ, 1.5, 100)
+
+    gen(20.0, v + 0.2)  # steady, too fast
+    gen(1e5 + 0.5, v)  # not steady
+    assert not Optimizer.done(host, 100) and "target_generation" not in host
+    gen(12.0, v - 0.04)  # steady within 0.05 m/s
+    assert host["target_generation"] == 3 and host["target_wall_s"] == pytest.approx(4.5)
+    assert Optimizer.done(host, 100)
+    resumed, _ = Optimizer(cfg, tmp_path, rollout=smoke_rollout[0]).start(resume=True)
+    assert resumed["target_generation"] == 3 and Optimizer.done(resumed, 100)
