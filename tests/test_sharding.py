@@ -29,7 +29,10 @@ def test_four_host_devices_match_one():
     # per-world results agree up to float rounding: the SPMD-partitioned program fuses differently, and
     # the walking dynamics amplify last-bit differences over time (docs/scaling.md); after 20 steps:
     np.testing.assert_allclose(one["distance"], four["distance"], rtol=1e-5, atol=1e-6)
-    np.testing.assert_allclose(one["energy"], four["energy"], rtol=1e-5)
+    # energy is the most sensitive sum: with jax 0.10.2 (session 5) two of the six worlds reach 1.2e-3 and
+    # 1.7e-3 after 20 steps (1e-7 after 5 steps: rounding, amplified); the worlds' energies differ from each
+    # other by >= 1.2 %, so 3e-3 still catches any mix-up of worlds across devices
+    np.testing.assert_allclose(one["energy"], four["energy"], rtol=3e-3)
     np.testing.assert_allclose(one["fit"], four["fit"], rtol=1e-5)
     # and the CMA-ES update from them
     np.testing.assert_allclose(one["mean"], four["mean"], rtol=1e-5, atol=1e-6)

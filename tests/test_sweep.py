@@ -89,6 +89,40 @@ def test_sweep_run_matches_its_single_run(sweep_result, tmp_path):
         assert abs(a["best"] - b["best"]) <= 1e-3 * abs(a["best"]) and a["fallen"] == b["fallen"]
 
 
+def test_sweep_run_stops_at_target_others_go_on(sweep_result, tmp_path, monkeypatch):
+    """optimizer.stop_at_target in a sweep: the run that reaches its target leaves the batch (and is
+    finished), the others run to their generation count."""
+    import shutil
+
+    from reflexjax.optimize import Optimizer
+
+    _, out, _, _ = sweep_result
+    shutil.copytree(out, tmp_path / "out")
+    slope = tmp_path / "slope_stop.toml"
+    text = (EXP / "smoke_slope.toml").read_text()
+    slope.write_text(text.replace("[optimizer]", "[optimizer]\nstop_at_target = true"))
+    (tmp_path / "sweep.toml").write_text(f'''[sweep]
+out = "{tmp_path / 'out'}"
+generations = 4
+[[runs]]
+name = "stairs"
+config = "{EXP / 'smoke_terrain.toml'}"
+[[runs]]
+name = "slope"
+config = "{slope}"
+seed = 3
+''')
+    monkeypatch.setattr(Optimizer, "at_target", lambda self, stats: stats.generation >= 3)
+    runs, sweep_out = load_sweep(tmp_path / "sweep.toml")
+    summary = Sweep(runs, sweep_out).run(resume=True, finish=False)
+    gens = {n: [json.loads(ln)["generation"] for ln in (sweep_out / n / "log.jsonl").read_text().splitlines()]
+            for n in ("stairs", "slope")}
+    assert gens == {"stairs": [1, 2, 3, 4], "slope": [1, 2, 3]}
+    last = sorted((sweep_out / "slope" / "checkpoints").glob("gen_*"))[-1]
+    host = json.loads((last / "host.json").read_text())
+    assert host["target_generation"] == 3 and summary["generation_calls"] == 2
+
+
 @pytest.mark.parametrize("extra, head, msg", [
     ('\n[[runs]]\nname = "x"\nconfig = "nope.toml"\n', "", "config file not found"),
     ('\n[[runs]]\nname = "slope"\nconfig = "' + str(EXP / "smoke_slope.toml") + '"\n', "", "duplicate run name"),
