@@ -8,8 +8,8 @@
 #   split                  issue 5's split study: stage A (sweep_split.toml, populations 16/64/256 from the
 #                          starting vector, each stops at its first target generation), then stage B
 #                          (sweep_split_b.toml) from the stage-A run that got there in the least wall time;
-#                          resumes both from runs/ (carry runs/ or rerun on the warm machine); A_LIMIT=S gives
-#                          stage A at most S of the limit (e.g. A_LIMIT=1 once a run has reached its target)
+#                          resumes both from runs/ (carry runs/ or rerun on the warm machine); stage A gets
+#                          A_LIMIT s (default 2/3 of the limit; A_LIMIT=1 once a run has reached its target)
 # Results are tarred into $OUT (the device returns files at most two folders deep).
 source benchmarks/gpu_setup.sh || exit 1
 # (not --xla_gpu_deterministic_ops: its cost on MJX scatters was not measured; GPU resume is then not bitwise)
@@ -31,15 +31,19 @@ unroll() {
   timeout 240 python benchmarks/bench_unroll.py experiments/walk_1p2_gpu.toml --batch 64 --duration 2 --unroll 1,25 \
     --substeps 5,1 --out $OUT/unroll.json 2> $OUT/unroll.err | grep -v warp
 }
-split() {
+split() {  # stage A gets A_LIMIT s (default 2/3 of the limit); 60 s stay for stage B's final selection
   t0=$SECONDS
-  python -m reflexjax.cli sweep experiments/sweep_split.toml --resume --time-limit ${A_LIMIT:-$limit} > $OUT/split_a.json 2> $OUT/split_a.err
+  python -m reflexjax.cli sweep experiments/sweep_split.toml --resume --time-limit ${A_LIMIT:-$((limit * 2 / 3))} \
+    > $OUT/split_a.json 2> $OUT/split_a.err
   grep -v warp $OUT/split_a.err | tail -3
-  python benchmarks/split_pick.py runs/sweep_split runs/split_a > $OUT/split_pick.txt && cat $OUT/split_pick.txt \
-    && python -m reflexjax.cli sweep experiments/sweep_split_b.toml --resume --time-limit $((limit - SECONDS + t0)) \
-         > $OUT/split_b.json 2> $OUT/split_b.err
-  grep -v warp $OUT/split_b.err 2>/dev/null | tail -3
-  tar czf $OUT/split.tgz runs/sweep_split runs/split_a runs/sweep_split_b 2>/dev/null  # extract: tar xzf split.tgz
+  tar czf $OUT/split.tgz runs/sweep_split 2>/dev/null  # extract at the repo root: tar xzf split.tgz
+  python benchmarks/split_pick.py runs/sweep_split runs/split_a > $OUT/split_pick.txt; cat $OUT/split_pick.txt
+  if [ -f runs/split_a/best_params.json ] && [ $((limit - SECONDS + t0 - 60)) -gt 30 ]; then
+    python -m reflexjax.cli sweep experiments/sweep_split_b.toml --resume --time-limit $((limit - SECONDS + t0 - 60)) \
+      > $OUT/split_b.json 2> $OUT/split_b.err
+    grep -v warp $OUT/split_b.err | tail -3
+  fi
+  tar czf $OUT/split.tgz runs/sweep_split runs/split_a runs/sweep_split_b 2>/dev/null
 }
 case $job in
   flat|terrain|all) sweep $job ;;
