@@ -468,7 +468,8 @@ class Optimizer:
                 "cost": float(cost_for(e.cost, jax.tree.map(jnp.asarray, s), self.v_tgt, e.yaw_weight,
                                        e.heading_tgt)),
                 "candidate": chosen, "config": self.cfg.to_dict()}
-        prm.save_json(self.out / "best_params.json", best, meta=meta, sequence=self.sched is not None)
+        prm.save_json(self.out / "best_params.json", prm.snap_to_bounds(best), meta=meta,
+                      sequence=self.sched is not None)
         summary = {
             **summary_dict(s, self.v_tgt, e.cost, e.yaw_weight, e.heading_tgt),
             "metabolic_model": self.cfg.evaluation.metabolic,

@@ -433,18 +433,22 @@ def validate(raw: np.ndarray | Sequence[Any], source: str = "parameters") -> np.
             x = row[i]
             if not math.isfinite(x):
                 raise UserError(f"{source}: parameter {s.name}{side} is not finite ({x})")
-            # a bound clipped in float32 (the optimiser's clip_raw) may sit one float32 ulp outside the
-            # float64 bound: accept that much and snap it onto the bound
-            tol_lo, tol_hi = (_F32_TOL * max(1.0, abs(b)) for b in (s.lower, s.upper))
-            if not s.lower - tol_lo <= x <= s.upper + tol_hi:
+            if not s.lower <= x <= s.upper:
                 raise UserError(
                     f"{source}: parameter {s.name}{side} = {x:g} is outside its bounds "
                     f"[{s.lower:g}, {s.upper:g}]"
                 )
-    return np.clip(p, LOWER, UPPER)
+    return p
 
 
-_F32_TOL = 2.0 * float(np.finfo(np.float32).eps)  # relative slack of validate's bounds check
+def snap_to_bounds(raw: np.ndarray | jax.Array) -> np.ndarray:
+    """A float64 copy of optimiser output clipped into ``[LOWER, UPPER]`` (shape (..., 82)), for saving.
+
+    :func:`clip_raw` clips in float32, and float32(1.1) = 1.10000002 lies above the float64 bound 1.1, which
+    :func:`validate` rightly rejects. Clipping again in float64 changes nothing the model sees: the float32
+    rounding of the snapped value is the value that was evaluated.
+    """
+    return np.clip(np.asarray(raw, dtype=np.float64), LOWER, UPPER)
 
 
 def _short(value: Any) -> str:

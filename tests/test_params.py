@@ -274,20 +274,21 @@ def test_load_rejects_out_of_bounds(tmp_path: Path) -> None:
     _reject(_write(tmp_path / "oob2.json", {"params": params}), "K_st", "-60", "[-50, 50]")
 
 
-def test_save_accepts_float32_clipped_bounds(tmp_path: Path) -> None:
-    """A set clipped onto a bound in float32 (l_clr = float32(1.1) > 1.1) saves and reloads on the bound
-    (the turn_left final selection of session 5 failed on it); a real violation is still rejected."""
+def test_float32_clipped_bounds_snap_for_saving(tmp_path: Path) -> None:
+    """A set clipped onto a bound in float32 (l_clr = float32(1.1) > 1.1) is rejected by the strict bounds
+    check (the turn_left final selection of session 5 failed on it); snap_to_bounds, which the optimiser's
+    finish applies, saves it on the bound, and its float32 rounding is the value that was evaluated."""
     raw = P.default_raw()
     raw[P.INDEX["l_clr"]] = 2.0
     raw[P.INDEX["K_st"]] = -80.0
-    clipped = np.asarray(P.clip_raw(jnp.asarray(raw, jnp.float32)), dtype=np.float64)
-    assert clipped[P.INDEX["l_clr"]] > 1.1
-    P.save_json(tmp_path / "edge.json", clipped)
+    clipped32 = np.asarray(P.clip_raw(jnp.asarray(raw, jnp.float32)))
+    assert float(clipped32[P.INDEX["l_clr"]]) > 1.1
+    with pytest.raises(UserError, match="l_clr"):
+        P.save_json(tmp_path / "raw32.json", clipped32.astype(np.float64))
+    P.save_json(tmp_path / "edge.json", P.snap_to_bounds(clipped32))
     back = P.load_json(tmp_path / "edge.json")
     assert back[P.INDEX["l_clr"]] == 1.1 and back[P.INDEX["K_st"]] == -50.0
-    clipped[P.INDEX["l_clr"]] = 1.1001
-    with pytest.raises(UserError, match="l_clr"):
-        P.save_json(tmp_path / "bad.json", clipped)
+    np.testing.assert_array_equal(back.astype(np.float32), clipped32)
 
 
 def test_load_rejects_missing_file_and_invalid_json(tmp_path: Path) -> None:
