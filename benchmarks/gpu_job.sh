@@ -10,6 +10,10 @@
 #                          (sweep_split_b.toml) from the stage-A run that got there in the least wall time;
 #                          resumes both from runs/ (carry runs/ or rerun on the warm machine); stage A gets
 #                          A_LIMIT s (default 2/3 of the limit; A_LIMIT=1 once a run has reached its target)
+#   rough                  the rough-terrain curriculum (sweep_rough.toml: ±2/4/6 cm side by side), resumes from
+#                          runs/sweep_rough
+#   robust                 issue 7's four commands (robustness terrain, push, analyse modules, stim) for each
+#                          PARAMS:NAME in $ROBUST (default the shipped gait), into $OUT/robust.tgz (NAME/...)
 # Results are tarred into $OUT (the device returns files at most two folders deep).
 source benchmarks/gpu_setup.sh || exit 1
 # (not --xla_gpu_deterministic_ops: its cost on MJX scatters was not measured; GPU resume is then not bitwise)
@@ -45,11 +49,30 @@ split() {  # stage A gets A_LIMIT s (default 2/3 of the limit); 60 s stay for st
   fi
   tar czf $OUT/split.tgz runs/sweep_split runs/split_a runs/sweep_split_b 2>/dev/null
 }
+rough() {
+  python -m reflexjax.cli sweep experiments/sweep_rough.toml --no-finish --time-limit $limit --resume \
+    > $OUT/sweep_rough.json 2> $OUT/sweep_rough.err
+  grep -v warp $OUT/sweep_rough.err | tail -4
+  tar czf $OUT/sweep_rough.tgz runs/sweep_rough  # extract at the repo root
+}
+robust() {  # each command's wall time (compile included) goes to $OUT/robust/NAME/times.txt
+  for pair in ${ROBUST:-experiments/results/walk_1p2/best_params.json:walk_1p2}; do
+    p=${pair%%:*}; d=$OUT/robust/${pair##*:}; mkdir -p $d
+    for c in "robustness terrain:robustness_terrain" "robustness push:robustness_push" "analyse modules:modules" "stim:stim"; do
+      t=$SECONDS; python -m reflexjax.cli ${c%%:*} $p --out $d/${c##*:} > $d/${c##*:}.log 2>&1
+      echo "reflexjax ${c%%:*} $p --out ${c##*:}: rc=$? wall $((SECONDS - t)) s" | tee -a $d/times.txt
+    done
+  done
+  tar czf $OUT/robust.tgz -C $OUT robust
+}
 case $job in
   flat|terrain|all) sweep $job ;;
   all+bench) sweep all; bench ;;
   bench) bench ;;
   unroll) unroll ;;
   split) split ;;
+  rough) rough ;;
+  robust) robust ;;
+  split+rough) split; limit=$((limit - SECONDS)); rough ;;
 esac
 nvidia-smi --query-gpu=name --format=csv,noheader

@@ -46,6 +46,25 @@ def smoke_rollout(smoke_cfg):
     return ro, ro.make_batch_fn()
 
 
+def call_cli(*args: str):
+    """Run ``reflexjax.cli.main(ARGS)`` in this process: no interpreter start and no re-import (≈ 5 s saved per
+    call on a CI CPU); for one-line error paths and light commands. Returns (returncode, stdout, stderr) as a
+    CompletedProcess. Process-level behaviour (pure JSON on stdout, exit status) stays with ``run_cli``."""
+    import contextlib
+    import io
+    import subprocess
+
+    from reflexjax.cli import main
+
+    out, err = io.StringIO(), io.StringIO()
+    with contextlib.redirect_stdout(out), contextlib.redirect_stderr(err):
+        try:
+            rc = main(list(args))
+        except SystemExit as e:  # argparse usage errors
+            rc = e.code if isinstance(e.code, int) else 2
+    return subprocess.CompletedProcess(list(args), rc, out.getvalue(), err.getvalue())
+
+
 def run_cli(*args: str, timeout: int = 900):
     """Run ``python -m reflexjax.cli ARGS`` in a subprocess; returns CompletedProcess."""
     import subprocess

@@ -6,13 +6,13 @@ import json
 
 import numpy as np
 import pytest
-from conftest import run_cli
+from conftest import call_cli, run_cli
 
 from reflexjax import params as prm
 
 
 def test_info_json():
-    r = run_cli("info", "--json")
+    r = call_cli("info", "--json")
     assert r.returncode == 0, r.stderr
     card = json.loads(r.stdout)  # stdout is pure JSON (MJX's import message is filtered)
     assert card["mass_kg"] == pytest.approx(80.0)
@@ -26,16 +26,16 @@ def test_info_json():
     vas = next(m for m in mus if m["name"] == "VAS" and m["side"] == "L")
     assert vas["lce_norm_standing"] == pytest.approx(0.535, abs=1e-3)
     assert vas["moment_arm_cm_standing"]["knee"] == pytest.approx(5.97, abs=1e-2)
-    r2 = run_cli("info")
+    r2 = call_cli("info")
     assert r2.returncode == 0 and "GLU" in r2.stdout
 
 
 def test_params_show_lists_82():
-    r = run_cli("params", "show", "--json")
+    r = call_cli("params", "show", "--json")
     assert r.returncode == 0, r.stderr
     doc = json.loads(r.stdout)
     assert len(doc["params"]) == 82
-    r = run_cli("params", "show")
+    r = call_cli("params", "show")
     assert r.returncode == 0
     assert all(name in r.stdout for name in ("alpha0_s", "K_sw_f", "S0st_SOL", "G_HAM9"))
 
@@ -57,7 +57,7 @@ def test_params_check_rejects(tmp_path, case):
     if case == "nan":
         text = text.replace(str(vals["G_VAS1"]), "NaN", 1)
     path.write_text(text)
-    r = run_cli("params", "check", str(path))
+    r = call_cli("params", "check", str(path))
     assert r.returncode == 2, (r.stdout, r.stderr)
     lines = [ln for ln in r.stderr.splitlines() if ln.strip()]
     assert len(lines) == 1 and "Traceback" not in r.stderr
@@ -67,7 +67,7 @@ def test_params_check_rejects(tmp_path, case):
 def test_params_check_accepts_shipped(tmp_path):
     path = tmp_path / "ok.json"
     prm.save_json(path, prm.default_raw())
-    r = run_cli("params", "check", str(path))
+    r = call_cli("params", "check", str(path))
     assert r.returncode == 0, r.stderr
 
 
@@ -82,5 +82,5 @@ def test_evaluate_json(tmp_path, root):
         assert key in res
     assert res["duration_s"] == pytest.approx(1.0) and not res["fell"]
     assert np.isfinite(res["cost"]) and np.isfinite(res["cost_of_transport"])
-    bad = run_cli("evaluate", str(path), "--duration", "-1", "--json")
+    bad = call_cli("evaluate", str(path), "--duration", "-1", "--json")
     assert bad.returncode == 2 and len(bad.stderr.strip().splitlines()) == 1

@@ -6,7 +6,7 @@ import json
 
 import numpy as np
 import pytest
-from conftest import run_cli
+from conftest import call_cli, run_cli
 
 from reflexjax import params as prm
 from reflexjax.optimize import Optimizer
@@ -78,7 +78,7 @@ def _write(tmp_path, name, text):
 ])
 def test_bad_configs_exit_2_with_one_line(tmp_path, text, needle):
     cfg = _write(tmp_path, "bad.toml", text)
-    r = run_cli("optimize", cfg, "--out", str(tmp_path / "o"))
+    r = call_cli("optimize", cfg, "--out", str(tmp_path / "o"))
     assert r.returncode == 2, r.stderr
     lines = [ln for ln in r.stderr.splitlines() if ln.strip()]
     assert len(lines) == 1 and needle in lines[0] and "bad.toml" in lines[0], r.stderr

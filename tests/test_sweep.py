@@ -6,7 +6,7 @@ import json
 
 import numpy as np
 import pytest
-from conftest import ROOT, run_cli
+from conftest import ROOT, call_cli
 
 from reflexjax.errors import UserError
 from reflexjax.sweep import Sweep, load_sweep
@@ -136,7 +136,7 @@ def test_bad_sweeps(tmp_path, extra, head, msg):
 
 
 def test_bad_sweep_cli_one_line_exit_2(tmp_path):
-    r = run_cli("sweep", _sweep_file(tmp_path, "", "colour = 3"))
+    r = call_cli("sweep", _sweep_file(tmp_path, "", "colour = 3"))
     assert r.returncode == 2
     err = [ln for ln in r.stderr.splitlines() if ln.strip()]
     assert len(err) == 1 and "colour" in err[0]

@@ -8,7 +8,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
-from conftest import run_cli
+from conftest import call_cli
 
 from reflexjax import params as prm
 from reflexjax import scenario as sc
@@ -130,7 +130,7 @@ def test_bad_schedule_configs(data, msg, tmp_path):
 def test_bad_terrain_cli_one_line_exit_2(tmp_path):
     bad = tmp_path / "bad.toml"
     bad.write_text('[terrain]\nkind = "stairs"\nriser = -0.1\n')
-    r = run_cli("optimize", str(bad), "--out", str(tmp_path / "o"))
+    r = call_cli("optimize", str(bad), "--out", str(tmp_path / "o"))
     assert r.returncode == 2
     err = [ln for ln in r.stderr.splitlines() if ln.strip()]
     assert len(err) == 1 and "riser" in err[0] and "Traceback" not in r.stderr
