@@ -8,6 +8,7 @@ from pathlib import Path
 import pytest
 
 from reflexjax.config import load_config
+from reflexjax.errors import UserError
 from reflexjax.sweep import load_sweep
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -16,15 +17,28 @@ SWEEPS = [p for p in _ALL if "runs" in tomllib.loads(p.read_text())]
 CONFIGS = [p for p in _ALL if p not in SWEEPS]
 
 
+def _loads_or_waits_for_a_stage(load, path: Path):
+    """Load ``path``; a later stage of a chain (its init_params is an earlier stage's output under the git-ignored
+    runs/) may instead fail with the one-line missing-file error, and only while that output is absent."""
+    try:
+        return load(path)
+    except UserError as e:
+        msg = str(e)
+        assert "init_params file not found" in msg and "/runs/" in msg, msg
+        missing = Path(msg.split("file not found: ", 1)[1])
+        assert not missing.exists()
+        pytest.skip(f"waits for an earlier stage's output: {missing.relative_to(ROOT.resolve())}")
+
+
 @pytest.mark.parametrize("path", CONFIGS, ids=[p.stem for p in CONFIGS])
 def test_config_loads(path: Path) -> None:
-    cfg = load_config(path)
+    cfg = _loads_or_waits_for_a_stage(load_config, path)
     assert cfg.evaluation.duration > 0 and cfg.optimizer.population >= 2
 
 
 @pytest.mark.parametrize("path", SWEEPS, ids=[p.stem for p in SWEEPS])
 def test_sweep_loads(path: Path) -> None:
-    runs, _ = load_sweep(path)  # also checks that the runs share one compiled rollout
+    runs, _ = _loads_or_waits_for_a_stage(load_sweep, path)  # also checks that the runs share one compiled rollout
     assert runs and len({r.name for r in runs}) == len(runs)
 
 
