@@ -14,7 +14,7 @@ from reflexjax import params as prm
 def test_info_json():
     r = call_cli("info", "--json")
     assert r.returncode == 0, r.stderr
-    card = json.loads(r.stdout)  # stdout is pure JSON (MJX's import message is filtered)
+    card = json.loads(r.stdout)  # in-process; the pure-JSON stdout of a fresh process is checked by test_evaluate_json
     assert card["mass_kg"] == pytest.approx(80.0)
     assert card["dofs"][1:] == ["hip_roll_L", "hip_L", "knee_L", "ankle_L", "hip_roll_R", "hip_R", "knee_R", "ankle_R"]
     assert card["timestep_s"] > 0
