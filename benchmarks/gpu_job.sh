@@ -10,6 +10,11 @@
 #                          (sweep_split_b.toml) from the stage-A run that got there in the least wall time;
 #                          resumes both from runs/ (carry runs/ or rerun on the warm machine); stage A gets
 #                          A_LIMIT s (default 2/3 of the limit; A_LIMIT=1 once a run has reached its target)
+#   split_b                stage B alone (sweep_split_b.toml, populations 16 and 64) from the committed stage-A
+#                          winner, no final selection (it runs on the CPU: reflexjax sweep ... --resume), into
+#                          $OUT/split_b.tgz (extract at the repo root)
+#   det                    the shipped gait's stim and robustness terrain with XLA_FLAGS=--xla_gpu_deterministic_ops
+#                          (are identical worlds of one batch identical on the GPU?), into $OUT/det.tgz
 #   rough                  the rough-terrain curriculum (sweep_rough.toml: ±2/4/6 cm side by side), resumes from
 #                          runs/sweep_rough
 #   robust                 issue 7's four commands (robustness terrain, push, analyse modules, stim) for each
@@ -49,7 +54,24 @@ split() {  # stage A gets A_LIMIT s (default 2/3 of the limit); 60 s stay for st
   fi
   tar czf $OUT/split.tgz runs/sweep_split runs/split_a runs/sweep_split_b 2>/dev/null
 }
-rough() {
+split_b() {
+  mkdir -p runs/split_a && cp experiments/results/split_gpu/sweep_split/split_a_p64/best_params.json runs/split_a/
+  python -m reflexjax.cli sweep experiments/sweep_split_b.toml --no-finish --resume --time-limit $limit \
+    > $OUT/split_b.json 2> $OUT/split_b.err
+  grep -v warp $OUT/split_b.err | tail -4
+  tar czf $OUT/split_b.tgz runs/sweep_split_b
+}
+det() {
+  d=$OUT/det; mkdir -p $d; p=experiments/results/walk_1p2/best_params.json
+  for c in "stim:stim" "robustness terrain:terrain"; do
+    t=$SECONDS; XLA_FLAGS=--xla_gpu_deterministic_ops=true python -m reflexjax.cli ${c%%:*} $p --out $d/${c##*:} \
+      > $d/${c##*:}.log 2>&1
+    echo "XLA_FLAGS=--xla_gpu_deterministic_ops=true reflexjax ${c%%:*} $p: rc=$? wall $((SECONDS - t)) s" | tee -a $d/times.txt
+  done
+  tar czf $OUT/det.tgz -C $OUT det
+}
+rough() {  # resumes from the committed experiments/results/sweep_rough unless runs/sweep_rough came along
+  [ ! -d runs/sweep_rough ] && [ -d experiments/results/sweep_rough ] && mkdir -p runs && cp -r experiments/results/sweep_rough runs/
   python -m reflexjax.cli sweep experiments/sweep_rough.toml --no-finish --time-limit $limit --resume \
     > $OUT/sweep_rough.json 2> $OUT/sweep_rough.err
   grep -v warp $OUT/sweep_rough.err | tail -4
@@ -71,6 +93,8 @@ case $job in
   bench) bench ;;
   unroll) unroll ;;
   split) split ;;
+  split_b) split_b ;;
+  det) det ;;
   rough) rough ;;
   robust) robust ;;
   split+rough) split; limit=$((limit - SECONDS)); rough ;;

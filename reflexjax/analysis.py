@@ -2,10 +2,11 @@
 
 ``reflexjax analyse modules PARAMS`` simulates steady flat walking (the floor plane) and rough terrain (terrain
 tiles) and reports the peak contribution of every reflex module M1–M10 to every muscle. ``reflexjax stim PARAMS``
-splits one gait cycle of steady walking into phases and, in **one** batched call, runs the unstimulated baseline
-world plus one world per phase in which a 20 ms square pulse is added to every afferent pathway at the start of
-its phase; it reports each muscle's peak-to-peak activation change relative to the baseline. Method, windows and
-the numbers on the shipped gait: ``docs/experiments.md`` ("Module contributions and epidural stimulation").
+splits one gait cycle of steady walking into phases; from the baseline's exact state at the start of each phase,
+**one** batched call runs a pulsed and an unpulsed world per phase (a 20 ms square pulse added to every afferent
+pathway) and reports each muscle's peak-to-peak activation change of the pulsed world against its control.
+Method, windows and the numbers on the shipped gait: ``docs/experiments.md`` ("Module contributions and
+epidural stimulation").
 """
 
 from __future__ import annotations
@@ -99,6 +100,51 @@ def record_fn(rollout: Any, n_steps: int, kind: str) -> Callable:
     def world(raw: jax.Array, scn: scn_mod.Scenario) -> dict[str, jax.Array]:
         ctrl = prm.to_control(raw)
         st = ro.init(raw, ro.qpos0, ro.qvel0.at[0].add(scn.v0_offset))
+
+        def body(s, _):
+            s2, rec = ro.step(s, ctrl, scn)
+            return s2, _record_row(kind, s2, rec)
+
+        return jax.lax.scan(body, st, None, length=n_steps)[1]
+
+    return jax.jit(jax.vmap(world))
+
+
+@functools.lru_cache(maxsize=8)
+def branch_fn(rollout: Any, n_steps: int, save_at: tuple[int, ...]) -> Callable:
+    """Jitted ``raw (82|2×82,) -> (states (P, ...), record)``: one unbatched world run for ``n_steps`` steps,
+    keeping its exact state whenever its step counter equals an entry of ``save_at`` (sorted, distinct,
+    each in [0, n_steps]) and recording ``"stim"`` rows (as :func:`record_fn`, without the world axis)."""
+    ro = rollout
+    marks = jnp.asarray(save_at, jnp.int32)
+
+    def world(raw: jax.Array) -> tuple[Any, dict[str, jax.Array]]:
+        ctrl = prm.to_control(raw)
+        st = ro.init(raw, ro.qpos0, ro.qvel0)
+        buf = jax.tree.map(lambda a: jnp.broadcast_to(a, (len(save_at), *jnp.shape(a))), st)
+
+        def body(carry, _):
+            s, b = carry
+            s2, rec = ro.step(s, ctrl, ro.scenario())
+            k = jnp.clip(jnp.searchsorted(marks, s2.t.astype(jnp.int32)), 0, len(save_at) - 1)
+            hit = marks[k] == s2.t
+            b = jax.tree.map(lambda bb, x: bb.at[k].set(jnp.where(hit, x, bb[k])), b, s2)
+            return (s2, b), _record_row("stim", s2, rec)
+
+        (_, buf), rows = jax.lax.scan(body, (st, buf), None, length=n_steps)
+        return buf, rows
+
+    return jax.jit(world)
+
+
+@functools.lru_cache(maxsize=8)
+def record_from_fn(rollout: Any, n_steps: int, kind: str) -> Callable:
+    """As :func:`record_fn`, but world i continues from its own state: ``(states (N, ...), raw (N, ...),
+    scn (N,)) -> dict of (N, n_steps, ...)``; row n of world i describes its control step states.t[i] + n."""
+    ro = rollout
+
+    def world(st: Any, raw: jax.Array, scn: scn_mod.Scenario) -> dict[str, jax.Array]:
+        ctrl = prm.to_control(raw)
 
         def body(s, _):
             s2, rec = ro.step(s, ctrl, scn)
@@ -414,7 +460,8 @@ class StimResult:
     """Peak-to-peak activation responses to an epidural pulse at each phase of one gait cycle.
 
     ``ptp[k, leg, muscle]`` = max − min over the response window [onset, onset + window] of
-    A_k(t) − A_baseline(t), world k pulsed at the start of phase k (onset_k = t_hs + k T / P, on the step grid).
+    A_k(t) − A_control,k(t): worlds k and control k continue from the baseline's exact state one step before
+    onset_k = t_hs + k T / P (on the step grid), world k pulsed at onset_k.
     """
 
     ptp: np.ndarray  # (P, 2, 11)
@@ -431,7 +478,7 @@ class StimResult:
     base_t: np.ndarray  # (n,) s, baseline activation over the cycle (for plots)
     base_A: np.ndarray  # (n, 2, 11)
     base_contact: np.ndarray  # (n, 2)
-    pre_onset_max: float  # max |A_k − A_baseline| before onset (0: the batch is deterministic)
+    pre_onset_max: float  # max |A_pulsed − A_control| at onset, before the pulse acts (0: rows of a batch agree)
     fell: list[bool]  # per world (baseline first)
     dt: float
     wall_s: dict[str, float]
@@ -470,8 +517,9 @@ def stim_test(cfg: Any, raw: np.ndarray, amplitude: float = 0.1, phases: int = 1
     The gait cycle is ``cycle`` = (t_hs, T) if given; otherwise an unstimulated baseline of ``duration`` s is
     simulated first and the cycle is the first complete left-leg cycle starting at or after ``duration / 2``
     (if there is none: ``fallback_cycle``, default (duration / 2, 1.2 s), reported as "fallback"). Then
-    **one** batched call runs the baseline plus ``phases`` worlds up to the end of the last response window;
-    world k gets :func:`pulse_afferent` (``amplitude`` × typical range) for ``pulse`` s from onset k.
+    the baseline walks on, unbatched, to the end of the last response window, keeping its exact state one step
+    before every onset, and **one** batched call runs 2 × ``phases`` worlds over the window: per phase a control
+    and a world that gets :func:`pulse_afferent` (``amplitude`` × typical range) for ``pulse`` s from onset k.
     """
     amplitude = _check("--amplitude", amplitude, 0.0, 10.0)
     if isinstance(phases, bool) or not isinstance(phases, int | np.integer) or not 1 <= phases <= 64:
@@ -505,26 +553,37 @@ def stim_test(cfg: Any, raw: np.ndarray, amplitude: float = 0.1, phases: int = 1
     n0 = np.asarray([int(round((t_hs + k * period / phases) / dt)) for k in range(phases)])
     if n0[0] < 1:
         raise UserError(f"the cycle starts at {t_hs:g} s: the first pulse must start after t = 0")
-    n_steps = int(n0[-1] + n_win + 1)
+    # Every phase branches from the baseline's exact state one step before its onset into two worlds of one
+    # batched call, pulsed and unpulsed, for the response window only: identical worlds in different rows of
+    # a batch need not stay bit-identical (on the GPU they drift apart within a second of chaotic walking), so
+    # the shared walking runs once, unbatched, and each response is the pulsed minus its own control
+    n_base = int(n0[-1] + n_win + 1)
+    t0 = time.perf_counter()
+    states, rows = jax.block_until_ready(branch_fn(ro, n_base, tuple(int(n) - 1 for n in n0))(
+        jnp.asarray(raw, jnp.float32)))
+    wall["baseline_s"] = time.perf_counter() - t0
     pulses = pulse_afferent(amplitude, rng)
-    scns = [base_scn] + [base_scn.replace(stim=pulses, stim_t0=jnp.float32((n - 0.5) * dt),
-                                          stim_t1=jnp.float32((n + n_pulse - 0.5) * dt)) for n in n0]
-    rec, wall["batched_s"] = run_worlds(ro, raw, scn_mod.stack(scns), n_steps, "stim")
-    A = rec["A"]  # (P + 1, n, 2, 11); row n = activation at (n + 1) dt
-    ptp = np.zeros((phases, 2, sp.N_MUSCLES))
-    pre = 0.0
-    for k, n in enumerate(n0):
-        d = A[k + 1, n - 1:n + n_win] - A[0, n - 1:n + n_win]  # activation times onset … onset + window
-        ptp[k] = d.max(0) - d.min(0)
-        pre = max(pre, float(np.abs(A[k + 1, :n - 1] - A[0, :n - 1]).max(initial=0.0)))
+    scns = [base_scn] * phases + [base_scn.replace(stim=pulses, stim_t0=jnp.float32((n - 0.5) * dt),
+                                                   stim_t1=jnp.float32((n + n_pulse - 0.5) * dt)) for n in n0]
+    x = jnp.broadcast_to(jnp.asarray(raw, jnp.float32), (2 * phases, *np.shape(raw)))
+    st2 = jax.tree.map(lambda a: jnp.concatenate([a, a]), states)
+    t0 = time.perf_counter()
+    out = jax.block_until_ready(record_from_fn(ro, n_win + 1, "stim")(st2, x, scn_mod.stack(scns)))
+    wall["batched_s"] = time.perf_counter() - t0
+    rec = {k: np.asarray(v) for k, v in out.items()}
+    # row r of phase k = step n0[k] − 1 + r; r = 0 is the last step before the pulse (activation at onset)
+    d = rec["A"][phases:] - rec["A"][:phases]  # (P, n_win + 1, 2, 11)
+    ptp = d.max(1) - d.min(1)
+    pre = float(np.abs(d[:, 0]).max())
+    base = {k: np.asarray(v) for k, v in rows.items()}  # unbatched baseline, row n = step n
     i0 = int(round(t_hs / dt))
-    i1 = min(n_steps, int(round((t_hs + period) / dt)) + 1)
+    i1 = min(n_base, int(round((t_hs + period) / dt)) + 1)
     return StimResult(
         ptp=ptp, onsets=n0 * dt, phase_pct=100.0 * (n0 * dt - t_hs) / period, t_hs=float(t_hs), period=float(period),
         cycle_source=source, amplitude=amplitude, pulse=n_pulse * dt, window=n_win * dt, ranges=rng,
-        observed_span=observed, base_t=(np.arange(i0, i1) + 1) * dt, base_A=A[0, i0:i1],
-        base_contact=rec["contact"][0, i0:i1], pre_onset_max=pre,
-        fell=[not bool(a[-1]) for a in rec["alive"]], dt=dt, wall_s=wall,
+        observed_span=observed, base_t=(np.arange(i0, i1) + 1) * dt, base_A=base["A"][i0:i1],
+        base_contact=base["contact"][i0:i1], pre_onset_max=pre,
+        fell=[not bool(base["alive"][-1])] + [not bool(a[-1]) for a in rec["alive"][phases:]], dt=dt, wall_s=wall,
     )
 
 
@@ -560,7 +619,7 @@ def stim_table(res: StimResult) -> str:
         lines.append(f"{mu:<6} | {v[k]:>10.4f} {res.phase_pct[k]:>10.1f} | {ms:>11} {mw:>10} | "
                      f"{_PAPER_STIM_MUSCLE.get(mu, 'similar to human'):<34}")
     lines.append("")
-    lines.append(f"max |A_k − A_base| before onset: {res.pre_onset_max:.3g} (0 = worlds identical until the pulse); "
+    lines.append(f"max |A_k − A_control,k| at onset, before the pulse acts: {res.pre_onset_max:.3g} (0 = same state); "
                  f"worlds that fell: {sum(res.fell)}")
     return "\n".join(lines)
 

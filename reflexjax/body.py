@@ -80,7 +80,8 @@ class Body:
     contact_leg: np.ndarray  # (ncon,) leg (0/1) of each MJX contact slot's foot sphere, -1 if none
     leg_mass: float  # mass of one leg (thigh + shank + foot), kg
     settings: SolverSettings
-    tile_ids: np.ndarray = dataclasses.field(default_factory=lambda: np.zeros((0, 3), np.int32))  # (2, 3) boxes
+    # tile boxes: (2, 3) for tile contact "box", (2, 4) for "point" (one per foot sphere)
+    tile_ids: np.ndarray = dataclasses.field(default_factory=lambda: np.zeros((0, 3), np.int32))
     obstacle_ids: np.ndarray = dataclasses.field(default_factory=lambda: np.zeros(0, np.int32))  # box geoms
 
     @property
@@ -120,23 +121,24 @@ def load_mj_model(variant: str = "3d", settings: SolverSettings | None = None,
     return model
 
 
-def with_tiles(xml: str) -> str:
-    """The MJCF ``xml`` with its floor plane replaced by the six moving tile boxes (terrain.tile_geoms)."""
+def with_tiles(xml: str, contact: str = "box") -> str:
+    """The MJCF ``xml`` with its floor plane replaced by the moving tile boxes (terrain.tile_geoms)."""
     import re
 
     from reflexjax import terrain as tr
 
-    xml, n = re.subn(r'<geom name="floor"[^>]*/>', tr.tile_geoms(), xml)
+    xml, n = re.subn(r'<geom name="floor"[^>]*/>', tr.tile_geoms(contact), xml)
     if n != 1:
         raise UserError("MJCF has no single <geom name=\"floor\" .../> to replace by the terrain tiles")
     return xml
 
 
 def load_body(variant: str = "3d", settings: SolverSettings | None = None,
-              xml: str | None = None, tiles: bool = False, n_obstacles: int = 0) -> Body:
+              xml: str | None = None, tiles: bool = False, n_obstacles: int = 0,
+              tile_contact: str = "box") -> Body:
     """Compile the body for MJX. ``xml`` overrides the MJCF; ``tiles`` replaces the floor plane by the
-    six moving tile boxes (stairs, rough ground); ``n_obstacles`` adds that many obstacle boxes (both
-    placed per world by the scenario)."""
+    moving tile boxes (stairs, rough ground: six for ``tile_contact = "box"``, eight for ``"point"``);
+    ``n_obstacles`` adds that many obstacle boxes (both placed per world by the scenario)."""
     from mujoco import mjx  # imported here: MJX prints "Failed to import warp" on import
 
     from reflexjax import terrain as tr
@@ -146,7 +148,7 @@ def load_body(variant: str = "3d", settings: SolverSettings | None = None,
         if xml is None:
             xml = (mjcf_dir() / ("human3d.xml" if variant == "3d" else "human2d.xml")).read_text()
     if tiles:
-        xml = with_tiles(xml)
+        xml = with_tiles(xml, tile_contact)
     if n_obstacles:
         xml = xml.replace("<worldbody>", "<worldbody>\n    " + tr.obstacle_geoms(n_obstacles), 1)
     model = load_mj_model(variant, settings, xml)
@@ -177,6 +179,11 @@ def load_body(variant: str = "3d", settings: SolverSettings | None = None,
     # tile boxes (bit 1), right spheres the right ones (bit 2)
     model.geom_contype[contact[0]] = 1 | 2
     model.geom_contype[contact[1]] = 1 | 4
+    point = tiles and tile_contact == "point"
+    if point:  # each sphere only its own point-contact box (terrain.point_bit)
+        for leg in range(2):
+            for k in range(4):
+                model.geom_contype[contact[leg, k]] = 1 | tr.point_bit(leg, k)
     foot_bodies = {bid(f"foot_{s}") for s in LEGS}
     floor = np.array([g for g in range(model.ngeom)
                       if model.geom_conaffinity[g] and model.geom_bodyid[g] not in foot_bodies], dtype=np.int32)
@@ -194,8 +201,8 @@ def load_body(variant: str = "3d", settings: SolverSettings | None = None,
         thigh_ids=np.array([bid(f"thigh_{s}") for s in LEGS]), foot_ids=np.array([bid(f"foot_{s}") for s in LEGS]),
         contact_geoms=contact, floor_geoms=floor, landmark_sites=sites, trunk_site=sid("trunk_com"),
         contact_leg=contact_leg, leg_mass=leg_mass, settings=settings,
-        tile_ids=(np.array([[gid(f"tile_{s}{k}") for k in range(3)] for s in LEGS], dtype=np.int32) if tiles
-                  else np.zeros((0, 3), np.int32)),
+        tile_ids=(np.array([[gid(f"tile_{s}{k}") for k in range(4 if point else 3)] for s in LEGS],
+                           dtype=np.int32) if tiles else np.zeros((0, 3), np.int32)),
         obstacle_ids=np.array([gid(f"obstacle_{k}") for k in range(n_obstacles)], dtype=np.int32),
     )
 

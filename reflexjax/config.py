@@ -84,7 +84,9 @@ class OptCfg:
     learning_rate: float = 0.05  # open_es: optax Adam learning rate
     final_samples: int = 0  # populations drawn from the final distribution for the final selection
     final_speed_tol: float = 0.05  # m/s: final selection prefers steady sets this close to v_tgt
-    stop_at_target: bool = False  # end at the first generation whose best is steady within final_speed_tol
+    stop_at_target: bool = False  # end at the first generation whose best is steady within target_speed_tol
+    target_speed_tol: float = 0.0  # m/s: stop_at_target's in-batch tolerance (0 = final_speed_tol); a margin
+    # inside final_speed_tol keeps the single-world re-evaluation (other batch shape, device) in the band
 
 
 @dataclasses.dataclass(frozen=True)
@@ -283,6 +285,9 @@ def validate(cfg: Config, base_dir: Path | None = None) -> None:
         bad("optimizer", "checkpoint_every", f"must be >= 1, got {o.checkpoint_every}")
     if o.final_samples < 0 or o.final_samples > 100:
         bad("optimizer", "final_samples", f"must be in [0, 100], got {o.final_samples}")
+    if not 0 <= o.target_speed_tol <= o.final_speed_tol:
+        bad("optimizer", "target_speed_tol", f"must be in [0, final_speed_tol = {o.final_speed_tol}] "
+            f"(0 = final_speed_tol), got {o.target_speed_tol}")
     if not o.final_speed_tol > 0:
         bad("optimizer", "final_speed_tol", f"must be positive, got {o.final_speed_tol}")
     if not o.learning_rate > 0:

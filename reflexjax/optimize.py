@@ -44,14 +44,16 @@ def rollout_config(cfg: Config) -> RolloutConfig:
 
 
 def build_rollout(cfg: Config, duration: float | None = None, n_tiles: int | None = None,
-                  n_obstacles: int | None = None) -> Rollout:
-    """The body and rollout of a config (``duration`` overrides the evaluation length; ``n_tiles`` > 1 and
-    ``n_obstacles`` force terrain tiles / obstacle boxes, as a sweep that mixes terrains needs)."""
+                  n_obstacles: int | None = None, tile_contact: str | None = None) -> Rollout:
+    """The body and rollout of a config (``duration`` overrides the evaluation length; ``n_tiles`` > 1,
+    ``n_obstacles`` and ``tile_contact`` force terrain tiles / obstacle boxes / the tiles' contact mode,
+    as a sweep that mixes terrains needs)."""
     if n_tiles is None:
         n_tiles = cfg.terrain.n_tiles() if cfg.terrain.uses_tiles else 1
     if n_obstacles is None:
         n_obstacles = len(cfg.terrain.obstacle_x) if cfg.terrain.kind == "obstacles" else 0
-    body = load_body(cfg.body.variant, cfg.body.settings(), tiles=n_tiles > 1, n_obstacles=n_obstacles)
+    body = load_body(cfg.body.variant, cfg.body.settings(), tiles=n_tiles > 1, n_obstacles=n_obstacles,
+                     tile_contact=tile_contact or cfg.terrain.contact)
     rc = rollout_config(cfg)
     if duration is not None:
         rc = dataclasses.replace(rc, duration=duration)
@@ -334,8 +336,10 @@ class Optimizer:
 
     def at_target(self, stats: GenStats) -> bool:
         """The generation's best individual walks steadily (branch (c) of eqn (1) in every scenario) within
-        ``final_speed_tol`` of v_tgt: the in-batch test of ``optimizer.stop_at_target``."""
-        return bool(stats.best < C0) and abs(stats.best_speed - self.v_tgt) <= self.cfg.optimizer.final_speed_tol
+        ``target_speed_tol`` (0: ``final_speed_tol``) of v_tgt: the in-batch test of ``optimizer.stop_at_target``."""
+        o = self.cfg.optimizer
+        tol = o.target_speed_tol or o.final_speed_tol
+        return bool(stats.best < C0) and abs(stats.best_speed - self.v_tgt) <= tol
 
     @staticmethod
     def done(host: dict[str, Any], total: int) -> bool:

@@ -54,11 +54,13 @@ ROUGH_TILE = 0.5  # m per constant-height patch
 TRACK_LENGTH = 70.0  # m of heightfield (from terrain.X_START); static grid shared by every height
 CROSS_MARGIN = 1.0  # m beyond the rough end that the CoM must pass
 PUSH_WINDOW = 0.2  # s, the paper's fixed push window
+CONTACT_NOTE = {"box": "patch edges are vertical walls a foot can hit",
+                "point": "each foot sphere meets the ground height under its centre, as in the paper"}
 
 
-def _trial_terrain(h_m: float) -> tr.TerrainCfg:
+def _trial_terrain(h_m: float, contact: str = "box") -> tr.TerrainCfg:
     return tr.TerrainCfg(kind="rough", rough_height=h_m, start=ROUGH_START, rough_length=ROUGH_LENGTH,
-                         tile=ROUGH_TILE, length=TRACK_LENGTH)
+                         tile=ROUGH_TILE, length=TRACK_LENGTH, contact=contact)
 
 
 def x_cross() -> float:
@@ -196,8 +198,10 @@ def default_terrain_duration(cfg: Any) -> float:
 
 
 def run_terrain(raw: np.ndarray, cfg: Any, heights_cm: Sequence[float] = tuple(PAPER_TERRAIN), trials: int = 20,
-                duration: float | None = None, seed: int = 0, verbose: bool = True) -> TerrainResult:
-    """Run every trial of every height in one batched call (spec §8, Table 1A)."""
+                duration: float | None = None, seed: int = 0, verbose: bool = True,
+                contact: str | None = None) -> TerrainResult:
+    """Run every trial of every height in one batched call (spec §8, Table 1A). ``contact`` is the
+    tiles' contact mode (terrain.CONTACTS; default the config's ``[terrain] contact``)."""
     from reflexjax.optimize import build_rollout
 
     heights = np.asarray(list(heights_cm), float)
@@ -208,7 +212,7 @@ def run_terrain(raw: np.ndarray, cfg: Any, heights_cm: Sequence[float] = tuple(P
     duration = default_terrain_duration(cfg) if duration is None else float(duration)
     if not duration > 0:
         raise UserError(f"--duration must be positive, got {duration}")
-    t = _trial_terrain(float(heights.max()) / 100.0)
+    t = _trial_terrain(float(heights.max()) / 100.0, contact or cfg.terrain.contact)
     t.validate("robustness terrain")
     ro = build_rollout(dataclasses.replace(cfg, terrain=t), duration=duration)
     prof = terrain_profiles(heights, trials, seed)  # (H, K, ncol)
@@ -313,8 +317,10 @@ def terrain_command(a: argparse.Namespace) -> int:
         raise UserError(f"--duration must be positive, got {a.duration}")
     raw, cfg = load_gait(a.params, a.config)
     t0 = time.perf_counter()
-    res = run_terrain(raw, cfg, heights, a.trials, a.duration, a.seed)
-    files = write_terrain(res, a.out, {"params": a.params, "config": cfg.source, "seed": a.seed,
+    contact = a.contact or cfg.terrain.contact
+    res = run_terrain(raw, cfg, heights, a.trials, a.duration, a.seed, contact=contact)
+    print(f"tile contact: {contact} ({CONTACT_NOTE[contact]})")
+    files = write_terrain(res, a.out, {"params": a.params, "config": cfg.source, "seed": a.seed, "contact": contact,
                                        "wall_s": time.perf_counter() - t0})
     print(terrain_table(res))
     print("wrote " + ", ".join(str(f) for f in files))
@@ -648,6 +654,8 @@ def register(sub: Any) -> None:
     t.add_argument("--out", default="out/robustness_terrain")
     t.add_argument("--duration", type=float, help="simulated s per trial (default 40 m / v_tgt)")
     t.add_argument("--seed", type=int, default=0, help="terrain seed of trial 0 (trial k uses seed + k)")
+    t.add_argument("--contact", choices=tr.CONTACTS, help="tile contact: box (risers are walls) or point (ground "
+                   "height under each foot sphere, the paper's contact); default the config's [terrain] contact")
     t.set_defaults(func=terrain_command, fn=terrain_command)
     p = rs.add_parser("push", help="largest pelvis impulse survived per onset and direction (Table 1B)")
     p.add_argument("params", help="parameter file (JSON)")

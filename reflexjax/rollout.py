@@ -206,6 +206,7 @@ class Rollout:
         self.mass = body.mass
         self.terrain = terrain or tr.TerrainCfg()
         self.has_tiles = len(body.tile_ids) > 0
+        self.point_contact = self.has_tiles and body.tile_ids.shape[1] == 4  # terrain contact = "point"
         self.n_obstacles = len(body.obstacle_ids)
         if self.terrain.uses_tiles and not self.has_tiles:
             raise ValueError("stairs and rough ground need a body with terrain tiles (load_body(..., tiles=True))")
@@ -266,7 +267,11 @@ class Rollout:
         model = body.mjx_model
         model = model.replace(opt=model.opt.replace(gravity=scn.gravity))
         gpos, gsize = model.geom_pos, model.geom_size
-        if self.has_tiles:  # the three tiles under and around each foot (terrain.tile_boxes)
+        if self.point_contact:  # one box per foot sphere, its top at the ground under it (terrain.point_boxes)
+            xy = st.data.geom_xpos[jnp.asarray(body.contact_geoms)][..., :2]  # (2, 4, 2)
+            ids = jnp.asarray(body.tile_ids).reshape(-1)
+            gpos = gpos.at[ids].set(tr.point_boxes(scn.tile_x, scn.tile_h, xy).reshape(-1, 3))
+        elif self.has_tiles:  # the three tiles under and around each foot (terrain.tile_boxes)
             x_feet = st.data.geom_xpos[jnp.asarray(body.contact_geoms)][..., 0].mean(axis=-1)  # (2,)
             for leg in range(2):
                 p, z = tr.tile_boxes(scn.tile_x, scn.tile_h, x_feet[leg])

@@ -129,6 +129,10 @@ def _check_compatible(runs: list[SweepRun], p: Path) -> None:
                 if cur[sec][k] != v:
                     raise UserError(f"{p}: run {r.name!r} differs from {runs[0].name!r} in {sec} {k} "
                                     f"({cur[sec][k]!r} vs {v!r}); runs of one sweep share one compiled rollout")
+    contacts = sorted({r.cfg.terrain.contact for r in runs if r.cfg.terrain.uses_tiles})
+    if len(contacts) > 1:
+        raise UserError(f"{p}: runs on stairs or rough ground differ in [terrain] contact ({', '.join(contacts)}); "
+                        "runs of one sweep share one compiled rollout")
 
 
 class Sweep:
@@ -140,8 +144,10 @@ class Sweep:
         self.runs, self.out = runs, output_dir(Path(out))
         n_tiles = max((r.cfg.terrain.n_tiles() for r in runs if r.cfg.terrain.uses_tiles), default=1)
         n_obs = max((len(r.cfg.terrain.obstacle_x) for r in runs if r.cfg.terrain.kind == "obstacles"), default=0)
+        contacts = sorted({r.cfg.terrain.contact for r in runs if r.cfg.terrain.uses_tiles})  # one (load_sweep)
         base = runs[0].cfg
-        self.rollout = build_rollout(base, n_tiles=n_tiles, n_obstacles=n_obs)
+        self.rollout = build_rollout(base, n_tiles=n_tiles, n_obstacles=n_obs,
+                                     tile_contact=contacts[0] if contacts else None)
         self.world = self.rollout.make_world_fn(base.run.devices)
         self.opts = [Optimizer(r.cfg, self.out / r.name, self.rollout, self.world) for r in runs]
         for o in self.opts:  # a run's own initial speed enters as a per-world offset

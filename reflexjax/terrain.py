@@ -11,6 +11,9 @@ Every terrain is a function of the forward coordinate x only. Three representati
   (left-foot spheres collide only with the left boxes, right with right). A tile's front face is a
   real vertical riser, and on a flat tile a sphere makes exactly one contact, as on the plane. Tile
   arrays vary per world; their length (the most tiles of any world) is static.
+  With ``contact = "point"`` (the paper's ground, spec §1.3) each of the eight foot spheres has a box
+  of its own whose top is the tile height under that sphere's centre: a sphere that moves over a
+  higher tile is pushed up, never back, so a step edge cannot stop a foot (no trips on risers).
 * **obstacles** are extra boxes on the floor (``obstacle_k`` geoms): positions and sizes vary per world;
   their number is static.
 
@@ -31,6 +34,7 @@ import numpy as np
 from reflexjax.errors import UserError
 
 KINDS = ("flat", "slope", "stairs", "rough", "obstacles")
+CONTACTS = ("box", "point")  # tile contact: real risers (box) or the ground height under each sphere (point)
 TILE_KINDS = ("stairs", "rough")
 FAR_EDGE = 1.0e4  # m: the first tile starts at −FAR_EDGE, padding tiles at +FAR_EDGE
 TILE_REACH = 5.0  # m: a tile box extends at most this far from its foot (keeps box sizes bounded)
@@ -57,6 +61,7 @@ class TerrainCfg:
     rough_length: float = 20.0  # rough: length of the rough stretch
     tile: float = 0.5  # rough: length of one constant-height patch [R]
     seed: int = 0  # rough: terrain seed of scenario 0 (scenario k uses seed + k)
+    contact: str = "box"  # stairs / rough: "box" (risers are walls) or "point" (spec §1.3 ground) [R]
     obstacle_x: tuple[float, ...] = (4.0, 7.0)  # obstacles: leading edges
     obstacle_height: tuple[float, ...] = (0.10, 0.05)  # obstacles: box heights
     obstacle_length: tuple[float, ...] = (0.10, 0.75)  # obstacles: extent along the path
@@ -84,6 +89,8 @@ class TerrainCfg:
 
         if self.kind not in KINDS:
             bad("kind", f"must be one of {KINDS}, got {self.kind!r}")
+        if self.contact not in CONTACTS:
+            bad("contact", f"must be one of {CONTACTS}, got {self.contact!r}")
         if not -50.0 <= self.grade <= 50.0:
             bad("grade", f"must be in [-50, 50] %, got {self.grade}")
         if self.kind != "slope" and self.grade != 0.0:
@@ -197,8 +204,14 @@ def ground_height(edges: jax.Array, heights: jax.Array, x: jax.Array) -> jax.Arr
     return heights[tile_index(edges, x)]
 
 
-def tile_geoms() -> str:
-    """MJCF of the six tile boxes (``tile_L0..2``, ``tile_R0..2``) that replace the floor plane."""
+def tile_geoms(contact: str = "box") -> str:
+    """MJCF of the tile boxes that replace the floor plane: six (``tile_L0..2``, ``tile_R0..2``) for
+    ``contact = "box"``, eight (``tile_L0..3``, ``tile_R0..3``, one per foot sphere) for ``"point"``."""
+    if contact == "point":
+        return "".join(f'<geom name="tile_{leg}{k}" type="box" size="{TILE_REACH} {TILE_HALF_WIDTH} '
+                       f'{0.5 * TILE_DEPTH}" pos="0 0 {-0.5 * TILE_DEPTH}" material="grid" contype="0" '
+                       f'conaffinity="{point_bit(i, k)}" condim="3"/>'
+                       for i, leg in enumerate("LR") for k in range(4))
     out = []
     for leg, aff in (("L", 2), ("R", 4)):
         for k in range(3):
@@ -229,6 +242,22 @@ def tile_boxes(edges: jax.Array, heights: jax.Array, x_foot: jax.Array) -> tuple
     far = jnp.asarray([x_foot * 0 + FAR[0], 0.0, FAR[2] - 10.0])
     pos = jnp.where(valid[:, None], pos, far[None, :])
     return pos, size
+
+
+def point_bit(leg: int, k: int) -> int:
+    """Collision bit pairing foot sphere k of ``leg`` with its own point-contact box (bits 3–10)."""
+    return 8 << (4 * leg + k)
+
+
+def point_boxes(edges: jax.Array, heights: jax.Array, xy: jax.Array) -> jax.Array:
+    """Centres (..., 3) of point-contact boxes under spheres at horizontal positions ``xy`` (..., 2).
+
+    Each box is centred under its sphere (so it never ends near one: ±TILE_REACH along x,
+    ±TILE_HALF_WIDTH across) with its top at the tile height under the sphere's centre — the paper's
+    contact, where a point's penetration is measured against the ground height at its own x.
+    """
+    top = ground_height(edges, heights, xy[..., 0])
+    return jnp.stack([xy[..., 0], xy[..., 1], top - 0.5 * TILE_DEPTH], axis=-1)
 
 
 def obstacle_boxes(t: TerrainCfg, n: int) -> tuple[np.ndarray, np.ndarray]:

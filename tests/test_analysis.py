@@ -80,7 +80,7 @@ def test_stim_null_and_response(stims, tmp_path):
     zero, pos = stims
     for r in (zero, pos):
         assert r.ptp.shape == (1, 2, 11) and np.all(np.isfinite(r.ptp))
-        assert r.pre_onset_max == 0.0  # deterministic batch: every world equals the baseline until its pulse
+        assert r.pre_onset_max == 0.0  # pulsed world = its control until the pulse (same state, same batch)
         assert r.cycle_source == "given" and not any(r.fell)
     assert np.all(zero.ptp == 0.0)  # no pulse, no response
     assert pos.ptp[0, 0].max() > 1e-3  # a 10 % pulse on every afferent evokes a response in some left muscle

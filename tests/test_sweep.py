@@ -135,6 +135,13 @@ def test_bad_sweeps(tmp_path, extra, head, msg):
         load_sweep(_sweep_file(tmp_path, extra, head))
 
 
+def test_sweep_tile_contacts_must_agree(tmp_path):
+    cfg = tmp_path / "point.toml"
+    cfg.write_text((EXP / "smoke_terrain.toml").read_text().replace("[terrain]", '[terrain]\ncontact = "point"'))
+    with pytest.raises(UserError, match="contact"):
+        load_sweep(_sweep_file(tmp_path, f'\n[[runs]]\nname = "point"\nconfig = "{cfg}"\n'))
+
+
 def test_bad_sweep_cli_one_line_exit_2(tmp_path):
     r = call_cli("sweep", _sweep_file(tmp_path, "", "colour = 3"))
     assert r.returncode == 2

@@ -80,6 +80,34 @@ def test_tiles_ground_height_and_boxes():
     assert len(tr.tiles(tr.TerrainCfg(kind="rough", rough_height=0.0))[0]) == 1
 
 
+def test_point_contact_boxes_and_pairing():
+    """contact = "point": one box per foot sphere, its top at the ground under that sphere's centre (spec §1.3),
+    centred under the sphere so that a patch edge is never a wall; each sphere collides with its own box only."""
+    from reflexjax.body import load_body
+
+    ep, hp = map(jnp.asarray, tr.padded_tiles(GRID, 9))
+    xy = jnp.asarray([[[0.85, 0.1], [0.95, -0.1], [0.6, 0.1], [0.55, -0.1]],
+                      [[2.5, 0.3], [1.19, 0.3], [1.21, 0.3], [-3.0, 0.3]]])
+    pos = np.asarray(tr.point_boxes(ep, hp, xy))
+    assert pos.shape == (2, 4, 3)
+    np.testing.assert_allclose(pos[..., :2], np.asarray(xy), atol=1e-6)  # under the sphere
+    tops = pos[..., 2] + 0.5 * tr.TILE_DEPTH
+    np.testing.assert_allclose(tops, [[0.05, 0.10, 0.05, 0.0], [0.25, 0.10, 0.15, 0.0]], atol=1e-6)
+    body = load_body("3d", tiles=True, tile_contact="point")
+    m = body.mj_model
+    assert body.tile_ids.shape == (2, 4)
+    for leg in range(2):
+        for k in range(4):
+            g = body.contact_geoms[leg, k]
+            for leg2 in range(2):
+                for k2 in range(4):
+                    b = body.tile_ids[leg2, k2]
+                    touch = bool(m.geom_contype[g] & m.geom_conaffinity[b]) or bool(
+                        m.geom_contype[b] & m.geom_conaffinity[g])
+                    assert touch == (leg == leg2 and k == k2), (leg, k, leg2, k2)
+    assert np.all(body.contact_leg >= 0) and len(body.contact_leg) == 8  # 8 contact slots, as on the plane
+
+
 def test_slope_gravity():
     g = tr.gravity(tr.TerrainCfg(kind="slope", grade=8.0))
     assert abs(np.linalg.norm(g) - 9.81) < 1e-5
@@ -100,6 +128,7 @@ def test_slope_gravity():
     ({"kind": "obstacles", "obstacle_x": "far"}, "list of numbers"),
     ({"kind": "rough", "rough_height": 0.5}, "rough_height"),
     ({"kind": "rough", "tile": 0.1}, "tile"),
+    ({"kind": "rough", "contact": "wall"}, "contact"),
     ({"kind": "obstacles", "obstacle_x": [1.0], "obstacle_height": [-0.1], "obstacle_length": [0.1]},
      "obstacle_height"),
 ])
