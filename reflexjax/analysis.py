@@ -247,10 +247,12 @@ class ModuleResult:
         return np.max(getattr(self, what), axis=1)
 
 
-def rough_terrain(rough_height: float, rough_start: float, rough_length: float, seed: int = 0) -> tr.TerrainCfg:
-    """The rough-terrain stretch of ``analyse modules``: ±``rough_height`` patches (0.5 m) from ``rough_start``."""
+def rough_terrain(rough_height: float, rough_start: float, rough_length: float, seed: int = 0,
+                  contact: str = "box") -> tr.TerrainCfg:
+    """The rough-terrain stretch of ``analyse modules``: ±``rough_height`` patches (0.5 m) from ``rough_start``,
+    tile contact ``contact`` (terrain.CONTACTS)."""
     t = tr.TerrainCfg(kind="rough", rough_height=rough_height, start=rough_start, rough_length=rough_length,
-                      seed=seed)
+                      seed=seed, contact=contact)
     t.validate("analyse modules")
     return t
 
@@ -285,7 +287,7 @@ def module_contributions(cfg: Any, raw: np.ndarray, duration: float = 20.0, roug
     duration = _check_duration(duration, 20.0)
     rough_height = _check("--rough-height", rough_height, 0.0, 0.3)
     rough_start = _check("--rough-start", rough_start, 0.0, 300.0)
-    t_rough = rough_terrain(rough_height, rough_start, rough_length, seed)
+    t_rough = rough_terrain(rough_height, rough_start, rough_length, seed, cfg.terrain.contact)  # the gait's own
     ro = _rollout(dataclasses.replace(cfg, terrain=t_rough), duration)
     if steady_on_tiles:
         scns = scn_mod.stack([ro.scenario(terrain=tr.TerrainCfg()), ro.scenario()])
@@ -330,7 +332,7 @@ def module_contributions(cfg: Any, raw: np.ndarray, duration: float = 20.0, roug
                         "t1_s": _num(t[idx[-1]] + dt) if idx.size else None})
     x_end = [float(x[w][alive[w]][-1]) if alive[w].any() else float(x[w][0]) for w in range(2)]
     terr = {"kind": "rough", "rough_height_m": rough_height, "start_m": t_rough.start,
-            "rough_length_m": t_rough.rough_length, "tile_m": t_rough.tile, "seed": seed,
+            "rough_length_m": t_rough.rough_length, "tile_m": t_rough.tile, "seed": seed, "contact": t_rough.contact,
             "steady_world": ("the rough world's tile body, one flat tile" if steady_on_tiles
                              else "the config's body on the flat floor plane")}
     return ModuleResult(peak_act=peak_act, peak_stim=peak_stim, min_stim=min_stim, windows=windows, fell=fell,
