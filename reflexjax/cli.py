@@ -108,7 +108,7 @@ def _cmd_optimize(a: argparse.Namespace) -> int:
     opt = Optimizer(cfg, out)
     res = opt.run(resume=a.resume, finish=not a.no_finish)
     print(json.dumps(res, indent=2))
-    return 0
+    return 130 if "signal" in res else 0  # stopped by SIGINT / SIGTERM, checkpointed
 
 
 def _cmd_sweep(a: argparse.Namespace) -> int:
@@ -137,7 +137,7 @@ def _cmd_sweep(a: argparse.Namespace) -> int:
     res = Sweep(runs, Path(a.out) if a.out else out).run(resume=a.resume, finish=not a.no_finish,
                                                          time_limit=a.time_limit)
     print(json.dumps(res, indent=2))
-    return 0
+    return 130 if "stopped_by" in res else 0  # stopped by SIGINT / SIGTERM, every run checkpointed
 
 
 def _cmd_evaluate(a: argparse.Namespace) -> int:

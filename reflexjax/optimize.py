@@ -12,7 +12,9 @@ import dataclasses
 import json
 import math
 import shutil
+import signal
 import sys
+import threading
 import time
 from pathlib import Path
 from typing import Any
@@ -356,19 +358,25 @@ class Optimizer:
         bar = _Progress(total, host["generation"], progress)
         done_here = 0
         try:
-            while not self.done(host, total):
-                strat, sparams, gen = self.gen_fn(host["population"])
-                t0 = time.perf_counter()
-                state, pop, fit, summ = gen(state, self.key(host["restart"], host["gen_in_restart"]))
-                fit = np.asarray(jax.block_until_ready(fit))
-                wall = time.perf_counter() - t0
-                state, stats = self.record(host, state, pop, fit, summ, wall, total)
-                bar.update(stats, host["best_cost"])
-                done_here += 1
-                if stop_after is not None and done_here >= stop_after:
-                    break
+            with StopRequest() as stop:
+                while not self.done(host, total):
+                    strat, sparams, gen = self.gen_fn(host["population"])
+                    t0 = time.perf_counter()
+                    state, pop, fit, summ = gen(state, self.key(host["restart"], host["gen_in_restart"]))
+                    fit = np.asarray(jax.block_until_ready(fit))
+                    wall = time.perf_counter() - t0
+                    state, stats = self.record(host, state, pop, fit, summ, wall, total)
+                    bar.update(stats, host["best_cost"])
+                    done_here += 1
+                    if stop.signal is not None and not self.done(host, total):
+                        self.save_checkpoint(host, state)
+                        break
+                    if stop_after is not None and done_here >= stop_after:
+                        break
         finally:
             bar.close()
+        if stop.signal is not None:  # checkpointed; a finished run's final selection waits for --resume
+            return {"interrupted_at": host["generation"], "signal": stop.signal}
         if self.done(host, total):
             if not finish:
                 return {"generations": host["generation"], "finished": False}
@@ -493,6 +501,34 @@ class Optimizer:
 # sections and keys of the config that do not change what a cost value means (resume may change them)
 _NOT_OBJECTIVE = {"run", "optimizer"}
 _NOT_OBJECTIVE_KEYS = {("controller", "init_params"), ("body", "muscle_unroll")}
+
+
+class StopRequest:
+    """Context manager: SIGINT or SIGTERM during an optimisation asks it to stop after the current generation,
+    with a checkpoint, so that an interrupted run resumes with ``--resume`` and loses nothing. A second signal
+    stops at once (``KeyboardInterrupt``: back to the last checkpoint). Handlers are installed only in the
+    main thread and restored on exit."""
+
+    def __init__(self) -> None:
+        self.signal: str | None = None
+        self._old: dict[int, Any] = {}
+
+    def __enter__(self) -> StopRequest:
+        if threading.current_thread() is threading.main_thread():
+            for s in (signal.SIGINT, signal.SIGTERM):
+                self._old[s] = signal.signal(s, self._handle)
+        return self
+
+    def _handle(self, signum: int, _frame: Any) -> None:
+        if self.signal is not None:
+            raise KeyboardInterrupt
+        self.signal = signal.Signals(signum).name
+        print(f"reflexjax: {self.signal}: stopping after this generation with a checkpoint "
+              "(again: stop now, back to the last checkpoint)", file=sys.stderr, flush=True)
+
+    def __exit__(self, *exc: Any) -> None:
+        for s, h in self._old.items():
+            signal.signal(s, h)
 
 
 def objective_changes(old_config: Path, new: dict[str, Any]) -> list[str]:

@@ -37,7 +37,7 @@ import numpy as np
 
 from reflexjax import config as cfgmod
 from reflexjax.errors import UserError
-from reflexjax.optimize import Optimizer, build_rollout, device_name, rollout_config
+from reflexjax.optimize import Optimizer, StopRequest, build_rollout, device_name, rollout_config
 
 RUN_KEYS = {"name", "config", "seed", "generations", "population"}
 SWEEP_KEYS = {"out", "generations"}
@@ -185,12 +185,13 @@ class Sweep:
         self._fns[active] = fn
         return fn
 
-    def run(self, resume: bool = False, finish: bool = True, progress_every: int = 1,  # noqa: C901
+    def run(self, resume: bool = False, finish: bool = True, progress_every: int = 1,
             stop_after: int | None = None, time_limit: float | None = None) -> dict[str, Any]:
         """Run every run to its generation count (or resume each); returns the sweep summary.
 
         ``time_limit`` (s) stops after the first generation that ends past it, checkpointing every run
-        (continue with ``resume=True``)."""
+        (continue with ``resume=True``); so does SIGINT / SIGTERM (:class:`~reflexjax.optimize.StopRequest`),
+        which also defers every final selection to the resumed call."""
         self.out.mkdir(parents=True, exist_ok=True)
         hosts, states, status = [], [], {}
         for r, o in zip(self.runs, self.opts, strict=True):
@@ -199,6 +200,24 @@ class Sweep:
             status[r.name] = "running"
         t_start = time.perf_counter()
         gen_walls: list[float] = []
+        with StopRequest() as stop:  # SIGINT / SIGTERM: stop after this generation, checkpointing every run
+            self._loop(hosts, states, status, gen_walls, stop, t_start, progress_every, stop_after, time_limit)
+        if stop.signal is not None:
+            finish = False
+        results = self._results(hosts, states, status, finish)
+        summary = {"runs": results, "device": device_name(), "generation_calls": len(gen_walls),
+                   "median_generation_s": float(np.median(gen_walls)) if gen_walls else None,
+                   "generation_wall_s": float(np.sum(gen_walls)), "total_wall_s": time.perf_counter() - t_start,
+                   "worlds_per_generation": int(sum(r.cfg.optimizer.population * r.cfg.evaluation.scenarios
+                                                    for r in self.runs))}
+        if stop.signal is not None:
+            summary["stopped_by"] = stop.signal
+        (self.out / "sweep_summary.json").write_text(json.dumps(summary, indent=2))
+        return summary
+
+    def _loop(self, hosts, states, status, gen_walls, stop, t_start, progress_every, stop_after,  # noqa: C901
+              time_limit) -> None:
+        """Generations until every run is done (or ``stop_after`` / ``time_limit`` / a stop signal)."""
         done_here = 0
         while True:
             active = tuple((i, hosts[i]["population"]) for i, r in enumerate(self.runs)
@@ -230,11 +249,15 @@ class Sweep:
             done_here += 1
             if stop_after is not None and done_here >= stop_after:
                 break
-            if time_limit is not None and time.perf_counter() - t_start > time_limit:
+            out_of_time = time_limit is not None and time.perf_counter() - t_start > time_limit
+            if out_of_time or stop.signal is not None:
                 for (i, _) in active:
                     if status[self.runs[i].name] == "running":
                         self.opts[i].save_checkpoint(hosts[i], states[i])
                 break
+
+    def _results(self, hosts, states, status, finish: bool) -> dict[str, Any]:
+        """Per-run status; the final selection of every finished run (if ``finish``)."""
         results = {}
         for r, o, h, s in zip(self.runs, self.opts, hosts, states, strict=True):
             if status[r.name] != "running":
@@ -254,13 +277,7 @@ class Sweep:
                     "generations", "population")}}
             except Exception as err:
                 results[r.name] = {"status": f"failed in final selection: {type(err).__name__}: {err}"}
-        summary = {"runs": results, "device": device_name(), "generation_calls": len(gen_walls),
-                   "median_generation_s": float(np.median(gen_walls)) if gen_walls else None,
-                   "generation_wall_s": float(np.sum(gen_walls)), "total_wall_s": time.perf_counter() - t_start,
-                   "worlds_per_generation": int(sum(r.cfg.optimizer.population * r.cfg.evaluation.scenarios
-                                                    for r in self.runs))}
-        (self.out / "sweep_summary.json").write_text(json.dumps(summary, indent=2))
-        return summary
+        return results
 
 
 def sweep_command(path: str, resume: bool = False, finish: bool = True) -> dict[str, Any]:

@@ -27,6 +27,53 @@ def smoke_runs(smoke_cfg, smoke_rollout, tmp_path_factory):
     return a, b, full, resumed
 
 
+def test_sigterm_checkpoints_and_resume_loses_nothing(smoke_runs, smoke_cfg, smoke_rollout, tmp_path):
+    """SIGTERM during generation 1 (checkpoints only every 50): the run finishes that generation, checkpoints
+    it and stops; the resumed run continues exactly as the uninterrupted one."""
+    import os
+    import signal
+
+    from reflexjax.config import override
+
+    a, _, _, _ = smoke_runs
+    cfg = override(smoke_cfg, "optimizer", checkpoint_every=50)
+    opt = Optimizer(cfg, tmp_path, rollout=smoke_rollout[0])
+    record = opt.record
+
+    def record_then_signal(*args, **kw):
+        out = record(*args, **kw)
+        if args[0]["generation"] == 1:
+            os.kill(os.getpid(), signal.SIGTERM)  # as `kill -TERM` during the next generation would
+        return out
+
+    opt.record = record_then_signal
+    before = signal.getsignal(signal.SIGTERM)
+    assert opt.run(progress=False) == {"interrupted_at": 1, "signal": "SIGTERM"}
+    assert signal.getsignal(signal.SIGTERM) is before  # handlers restored
+    assert [p.name for p in sorted((tmp_path / "checkpoints").glob("gen_*"))] == ["gen_000001"]
+    opt.record = record
+    opt.run(progress=False, resume=True)
+    la, lc = _log(a), _log(tmp_path)
+    assert [r["generation"] for r in lc] == [1, 2]
+    for ra, rc in zip(la, lc, strict=True):
+        for key in ("best", "median", "sigma", "fallen", "steady", "best_speed", "best_cot"):
+            assert ra[key] == rc[key], key
+    np.testing.assert_array_equal(prm.load_json(a / "best_params.json"), prm.load_json(tmp_path / "best_params.json"))
+
+
+def test_target_speed_tol_tightens_the_in_batch_stop(smoke_cfg, smoke_rollout, tmp_path):
+    from types import SimpleNamespace
+
+    from reflexjax.config import override
+
+    cfg = override(smoke_cfg, "optimizer", stop_at_target=True, target_speed_tol=0.03)
+    opt = Optimizer(cfg, tmp_path, rollout=smoke_rollout[0])
+    v = cfg.evaluation.v_tgt
+    for dv, hit in ((0.04, False), (0.02, True)):  # 0.04 is inside final_speed_tol (0.05), not inside 0.03
+        stats = SimpleNamespace(best=12.0, best_speed=v - dv)
+        assert opt.at_target(stats) is hit
+
+
 def _log(path):
     return [json.loads(ln) for ln in (path / "log.jsonl").read_text().splitlines()]
 
