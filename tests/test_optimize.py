@@ -53,12 +53,7 @@ def test_sigterm_checkpoints_and_resume_loses_nothing(smoke_runs, smoke_cfg, smo
     assert [p.name for p in sorted((tmp_path / "checkpoints").glob("gen_*"))] == ["gen_000001"]
     opt.record = record
     opt.run(progress=False, resume=True)
-    la, lc = _log(a), _log(tmp_path)
-    assert [r["generation"] for r in lc] == [1, 2]
-    for ra, rc in zip(la, lc, strict=True):
-        for key in ("best", "median", "sigma", "fallen", "steady", "best_speed", "best_cot"):
-            assert ra[key] == rc[key], key
-    np.testing.assert_array_equal(prm.load_json(a / "best_params.json"), prm.load_json(tmp_path / "best_params.json"))
+    _assert_same_run(a, tmp_path)
 
 
 def test_target_speed_tol_tightens_the_in_batch_stop(smoke_cfg, smoke_rollout, tmp_path):
@@ -97,14 +92,19 @@ def test_smoke_outputs(smoke_runs):
     assert {c["candidate"] for c in summ["candidates"]} >= {"best_so_far", "mean", "last_generation_0"}
 
 
-def test_resume_reproduces_uninterrupted_run(smoke_runs):
-    a, b, full, resumed = smoke_runs
+def _assert_same_run(a, b):
+    """Run folders ``a`` (uninterrupted) and ``b`` (interrupted, resumed): the same 2-generation log and result."""
     la, lb = _log(a), _log(b)
     assert [r["generation"] for r in lb] == [1, 2]
     for ra, rb in zip(la, lb, strict=True):
         for key in ("best", "median", "sigma", "fallen", "steady", "best_speed", "best_cot"):
             assert ra[key] == rb[key], key
     np.testing.assert_array_equal(prm.load_json(a / "best_params.json"), prm.load_json(b / "best_params.json"))
+
+
+def test_resume_reproduces_uninterrupted_run(smoke_runs):
+    a, b, full, resumed = smoke_runs
+    _assert_same_run(a, b)
 
 
 def _write(tmp_path, name, text):
