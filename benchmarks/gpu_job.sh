@@ -15,8 +15,8 @@
 #                          $OUT/split_b.tgz (extract at the repo root)
 #   det                    the shipped gait's stim and robustness terrain with XLA_FLAGS=--xla_gpu_deterministic_ops
 #                          (are identical worlds of one batch identical on the GPU?), into $OUT/det.tgz
-#   rough                  the rough-terrain curriculum (sweep_rough.toml: ±2/4/6 cm side by side), resumes from
-#                          runs/sweep_rough
+#   rough                  the rough-terrain curriculum (sweep_rough.toml: ±1/2/4 cm side by side, point contact),
+#                          resumes from runs/sweep_rough, else from the committed experiments/results/sweep_rough
 #   robust                 issue 7's four commands (robustness terrain, push, analyse modules, stim) for each
 #                          PARAMS:NAME in $ROBUST (default the shipped gait), into $OUT/robust.tgz (NAME/...)
 # Results are tarred into $OUT (the device returns files at most two folders deep).
