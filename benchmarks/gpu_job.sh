@@ -15,6 +15,9 @@
 #                          $OUT/split_b.tgz (extract at the repo root)
 #   det                    the shipped gait's stim and robustness terrain with XLA_FLAGS=--xla_gpu_deterministic_ops
 #                          (are identical worlds of one batch identical on the GPU?), into $OUT/det.tgz
+#   ramp                   the rough-terrain gait on the graded track (sweep_ramp.toml: ±0.5 → ±10 cm over 20 m,
+#                          population 96 × 4 terrain seeds), resumes from runs/sweep_ramp or the committed
+#                          experiments/results/sweep_ramp; extract with tar xzf sweep_ramp.tgz -C experiments/results
 #   rough                  the rough-terrain curriculum (sweep_rough.toml: ±1/2/4 cm side by side, point contact),
 #                          resumes from runs/sweep_rough, else from the committed experiments/results/sweep_rough
 #   robust                 issue 7's four commands (robustness terrain, push, analyse modules, stim) for each
@@ -88,7 +91,7 @@ robust() {  # each command's wall time (compile included) goes to $OUT/robust/NA
   tar czf $OUT/robust.tgz -C $OUT robust
 }
 case $job in
-  flat|terrain|all) sweep $job ;;
+  flat|terrain|all|ramp) sweep $job ;;
   all+bench) sweep all; bench ;;
   bench) bench ;;
   unroll) unroll ;;

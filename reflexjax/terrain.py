@@ -60,6 +60,7 @@ class TerrainCfg:
     rough_height: float = 0.10  # rough: patch heights uniform in ±rough_height (Table 1A "max step")
     rough_length: float = 20.0  # rough: length of the rough stretch
     tile: float = 0.5  # rough: length of one constant-height patch [R]
+    rough_ramp: bool = False  # rough: patch k's bound grows linearly, ±rough_height·(k+1)/n (curriculum) [R]
     seed: int = 0  # rough: terrain seed of scenario 0 (scenario k uses seed + k)
     contact: str = "box"  # stairs / rough: "box" (risers are walls) or "point" (spec §1.3 ground) [R]
     obstacle_x: tuple[float, ...] = (4.0, 7.0)  # obstacles: leading edges
@@ -105,6 +106,8 @@ class TerrainCfg:
             bad("rough_height", f"must be in [0, 0.3] m, got {self.rough_height}")
         if not 0.0 < self.rough_length:
             bad("rough_length", f"must be positive, got {self.rough_length}")
+        if self.rough_ramp and self.kind != "rough":
+            bad("rough_ramp", f"only applies to kind = 'rough' (kind is {self.kind!r})")
         if not 0.05 <= self.tile <= 5.0:
             bad("tile", f"must be in [0.05, 5] m, got {self.tile}")
         if not 0.0 <= self.start:
@@ -164,6 +167,8 @@ def tiles(t: TerrainCfg, seed: int | None = None, rough_height: float | None = N
         rng = np.random.default_rng(t.seed if seed is None else seed)
         n = int(math.ceil(t.rough_length / t.tile))
         patches = rng.uniform(-rh, rh, n)
+        if t.rough_ramp:  # the same draws scaled: ±rh·(k+1)/n, so the stretch ends at ±rh
+            patches = patches * (np.arange(1, n + 1) / n)
         edges = np.concatenate([[-FAR_EDGE], t.start + t.tile * np.arange(n), [t.start + t.rough_length]])
         heights = np.concatenate([[0.0], patches, [0.0]])
     else:

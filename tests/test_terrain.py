@@ -49,6 +49,17 @@ def test_rough_profile_bounded_seeded_and_local():
     assert np.all(tr.profile(t, seed=1, rough_height=0.0) == 0.0)
 
 
+def test_rough_ramp_scales_the_same_draws():
+    t = tr.TerrainCfg(kind="rough", start=5.0, rough_length=10.0, rough_height=0.04, tile=0.5, length=30.0)
+    (e, flat), (er, ramp) = tr.tiles(t, seed=3), tr.tiles(dataclasses.replace(t, rough_ramp=True), seed=3)
+    np.testing.assert_array_equal(e, er)  # same patches (random draws are never exactly 0)
+    k = np.arange(1, 21)
+    np.testing.assert_allclose(ramp[1:-1], flat[1:-1] * k / 20, rtol=1e-6, atol=1e-9)
+    assert ramp[0] == ramp[-1] == 0.0 and np.all(np.abs(ramp[1:-1]) <= 0.04 * k / 20 + 1e-7)
+    with pytest.raises(UserError, match="rough_ramp"):
+        tr.TerrainCfg(kind="stairs", rough_ramp=True).validate("x.toml")
+
+
 def test_obstacles_profile():
     t = tr.TerrainCfg(kind="obstacles", obstacle_x=(2.0, 4.0), obstacle_height=(0.1, 0.05),
                       obstacle_length=(0.1, 0.75), length=20.0)
