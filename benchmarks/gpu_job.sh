@@ -18,6 +18,8 @@
 #   ramp                   the rough-terrain gait on the graded track (sweep_ramp.toml: ±0.5 → ±10 cm over 20 m,
 #                          population 96 × 4 terrain seeds), resumes from runs/sweep_ramp or the committed
 #                          experiments/results/sweep_ramp; extract with tar xzf sweep_ramp.tgz -C experiments/results
+#   m6                     stage 2 of the rough-terrain gait (sweep_m6.toml: graded track to ±6 cm, population
+#                          128 × 8 terrain seeds, mean cost), resumes like ramp; tar xzf sweep_m6.tgz -C experiments/results
 #   rough                  the rough-terrain curriculum (sweep_rough.toml: ±1/2/4 cm side by side, point contact),
 #                          resumes from runs/sweep_rough, else from the committed experiments/results/sweep_rough
 #   robust                 issue 7's four commands (robustness terrain, push, analyse modules, stim) for each
@@ -91,7 +93,7 @@ robust() {  # each command's wall time (compile included) goes to $OUT/robust/NA
   tar czf $OUT/robust.tgz -C $OUT robust
 }
 case $job in
-  flat|terrain|all|ramp) sweep $job ;;
+  flat|terrain|all|ramp|m6) sweep $job ;;
   all+bench) sweep all; bench ;;
   bench) bench ;;
   unroll) unroll ;;

@@ -21,6 +21,7 @@ from reflexjax.terrain import TerrainCfg
 
 STRATEGIES = ("cma_es", "sep_cma_es", "open_es")
 RESTARTS = ("none", "ipop", "bipop")
+SCENARIO_COSTS = ("worst", "mean")  # [evaluation] scenario_cost
 
 
 @dataclasses.dataclass(frozen=True)
@@ -62,7 +63,8 @@ class EvalCfg:
     metabolic: str = "umberger2003"
     fall_height: float = 0.8
     chunk: float = 1.0
-    scenarios: int = 1  # robust optimisation: evaluate each set at S initial speeds, cost = worst of them
+    scenarios: int = 1  # robust optimisation: evaluate each set at S initial speeds (and terrain seeds)
+    scenario_cost: str = "worst"  # how the S scenario costs make one: "worst" (max) or "mean"
     speed_jitter: float = 0.03  # m/s between scenario initial speeds (offsets 0, j, 2j, ...)
     cost: str = "eqn1"  # "eqn1" (spec §7.1), "turn" (|v| term, minus yaw_weight × yaw rate) or "heading"
     yaw_weight: float = 100.0  # turn: cost per rad/s of (left) yaw rate; heading: per rad short of heading_tgt
@@ -267,6 +269,8 @@ def validate(cfg: Config, base_dir: Path | None = None) -> None:
         bad("evaluation", "metabolic", f"must be one of {sorted(MODELS)}, got {e.metabolic!r}")
     if not 1 <= e.scenarios <= 64:
         bad("evaluation", "scenarios", f"must be in [1, 64], got {e.scenarios}")
+    if e.scenario_cost not in SCENARIO_COSTS:
+        bad("evaluation", "scenario_cost", f"must be one of {SCENARIO_COSTS}, got {e.scenario_cost!r}")
     if not 0 <= e.speed_jitter <= 1:
         bad("evaluation", "speed_jitter", f"must be in [0, 1] m/s, got {e.speed_jitter}")
     if not 0.2 < e.fall_height < 1.3:

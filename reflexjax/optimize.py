@@ -194,11 +194,17 @@ class Optimizer:
         return raw, scn_mod.tile(self.scns, pop.shape[0])
 
     def score(self, summ: Summary):
-        """Robust fitness: each individual's cost is its worst scenario (and its logged summary that one's)."""
+        """Robust fitness over an individual's S scenarios: the worst cost (``scenario_cost = "worst"``) or
+        their mean (``"mean"``); the logged summary is always the worst scenario's.
+
+        With eqn (1) the mean of sets that fall in every scenario is 2 c_0 less their mean fall distance, a
+        smoother score than the shortest distance. It does not keep eqn (1)'s branch order across scenarios:
+        one fall and S − 1 steady walks (≈ 2 c_0 / S) beat S unsteady crossings (≈ c_0) when S > 2.
+        """
         e = self.cfg.evaluation
         cost = cost_for(e.cost, summ, self.v_tgt, e.yaw_weight, e.heading_tgt).reshape(-1, self.n_scen)
         worst = jnp.argmax(cost, axis=1)
-        fit = jnp.max(cost, axis=1)
+        fit = jnp.mean(cost, axis=1) if e.scenario_cost == "mean" else jnp.max(cost, axis=1)
         idx = jnp.arange(cost.shape[0]) * self.n_scen + worst
         return fit, jax.tree.map(lambda a: a[idx], summ)
 

@@ -250,12 +250,13 @@ def write_terrain(res: TerrainResult, out: str | Path, meta: dict[str, Any] | No
                                                  "terrain.json"))
     with f_sum.open("w", newline="") as fh:
         w = csv.writer(fh)
-        w.writerow(["height_cm", "trials", "crossed", "fell", "timeout", "survival_pct", "paper_pct",
-                    "mean_x_reached_m"])
+        w.writerow(["height_cm", "trials", "crossed", "fell_before_crossing", "timeout", "fell_after_crossing",
+                    "survival_pct", "paper_pct", "mean_x_reached_m"])
         for i, h in enumerate(res.heights_cm):
             c, f = res.crossed[i], res.fell[i]
             paper = PAPER_TERRAIN.get(float(h))
-            w.writerow([f"{h:g}", c.size, int(c.sum()), int(f.sum()), int((~c & ~f).sum()),
+            w.writerow([f"{h:g}", c.size, int(c.sum()), int((f & ~c).sum()), int((~c & ~f).sum()),
+                        int((f & c).sum()),
                         f"{100.0 * c.mean():.1f}", "" if paper is None else f"{paper:g}",
                         f"{res.x0 + res.distance[i].mean():.3f}"])
     with f_tr.open("w", newline="") as fh:
@@ -300,11 +301,14 @@ def terrain_table(res: TerrainResult) -> str:
     """The printed table: ours beside the paper's."""
     lines = [f"rough terrain (x {ROUGH_START:g}–{ROUGH_START + ROUGH_LENGTH:g} m, crossed = CoM past x = "
              f"{res.x_cross:g} m within {res.duration:.1f} s)",
-             f"{'max step (cm)':>14} {'crossed':>8} {'fell':>5} {'timeout':>8} {'ours %':>7} {'paper %':>8}"]
+             f"{'max step (cm)':>14} {'crossed':>8} {'fell':>5} {'timeout':>8} {'ours %':>7} {'paper %':>8} "
+             f"{'fell later':>10}"]
     for i, h in enumerate(res.heights_cm):
         c, f = res.crossed[i], res.fell[i]
-        lines.append(f"{'±' + format(h, 'g'):>14} {int(c.sum()):>4}/{c.size:<3} {int(f.sum()):>5} "
-                     f"{int((~c & ~f).sum()):>8} {100 * c.mean():>7.0f} {_fmt(PAPER_TERRAIN.get(float(h))):>8}")
+        lines.append(f"{'±' + format(h, 'g'):>14} {int(c.sum()):>4}/{c.size:<3} {int((f & ~c).sum()):>5} "
+                     f"{int((~c & ~f).sum()):>8} {100 * c.mean():>7.0f} {_fmt(PAPER_TERRAIN.get(float(h))):>8} "
+                     f"{int((f & c).sum()):>10}")
+    lines.append("(crossed + fell + timeout = trials; 'fell later': crossed, then fell before the end)")
     return "\n".join(lines)
 
 

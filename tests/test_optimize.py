@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 
+import jax
 import numpy as np
 import pytest
 from conftest import call_cli, run_cli
@@ -241,3 +242,33 @@ def test_stop_at_target_ends_at_first_target_generation(smoke_cfg, smoke_rollout
     assert Optimizer.done(host, 100)
     resumed, _ = Optimizer(cfg, tmp_path, rollout=smoke_rollout[0]).start(resume=True)
     assert resumed["target_generation"] == 3 and Optimizer.done(resumed, 100)
+
+
+@pytest.mark.parametrize("how", ["worst", "mean"])
+def test_scenario_cost_worst_or_mean(smoke_cfg, smoke_rollout, tmp_path, how):
+    """[evaluation] scenario_cost: an individual's S scenario costs become its worst or their mean; the
+    logged summary is the worst scenario's either way."""
+    import jax.numpy as jnp
+
+    from reflexjax.config import override
+    from reflexjax.cost import C0
+    from reflexjax.rollout import Summary
+
+    cfg = override(smoke_cfg, "evaluation", scenarios=3, scenario_cost=how)
+    opt = Optimizer(cfg, tmp_path, rollout=smoke_rollout[0])
+    dist = np.array([12.0, 16.0, 20.0, 5.0, 30.0, 31.0], np.float32)  # 2 individuals × 3 scenarios, all fell
+    z = np.zeros(6, np.float32)
+    summ = Summary(fell=np.ones(6, bool), diverged=np.zeros(6, bool), fall_time=z, duration=z, distance=dist,
+                   steady=np.zeros(6, bool), steps=z, v_avg=np.zeros((6, 2), np.float32), speed=z,
+                   cost_of_transport=z, cot_total=z, energy=z, d_steady=z, yaw_rate=z, heading_change=z,
+                   walk_direction=z, steps_executed=z)
+    fit, logged = opt.score(jax.tree.map(jnp.asarray, summ))
+    want = [2 * C0 - 12.0, 2 * C0 - 5.0] if how == "worst" else [2 * C0 - 16.0, 2 * C0 - 22.0]
+    np.testing.assert_allclose(np.asarray(fit), want, rtol=0, atol=0.05)
+    np.testing.assert_array_equal(np.asarray(logged.distance), [12.0, 5.0])
+
+
+def test_scenario_cost_rejects_unknown(tmp_path):
+    cfg = _write(tmp_path, "bad.toml", "[evaluation]\nscenario_cost = 'median'\n")
+    r = call_cli("optimize", cfg, "--out", str(tmp_path / "o"))
+    assert r.returncode == 2 and "scenario_cost" in r.stderr and "Traceback" not in r.stderr, r.stderr

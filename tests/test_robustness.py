@@ -71,6 +71,24 @@ def test_direction_vectors() -> None:
     np.testing.assert_allclose(rb.direction_vector("backward", math.pi / 2), [0, -1, 0], atol=1e-7)
 
 
+def test_terrain_counts_add_up(tmp_path) -> None:
+    """Each trial is counted once: crossed + fell (before crossing) + timeout = trials; a trial that crossed
+    and fell afterwards counts as crossed and in 'fell_after_crossing'."""
+    crossed = np.array([[True, True, False, False]])
+    fell = np.array([[False, True, True, False]])
+    z = np.zeros((1, 4))
+    res = rb.TerrainResult(heights_cm=np.array([2.0]), seeds=np.arange(4), duration=33.3, x0=0.0, x_cross=31.0,
+                           distance=z + 20.0, fell=fell, fall_time=z, crossed=crossed, profile_max=z + 0.02,
+                           calls=[])
+    rb.write_terrain(res, tmp_path)
+    (row,) = _rows(tmp_path / "terrain.csv")
+    assert (row["crossed"], row["fell_before_crossing"], row["timeout"], row["fell_after_crossing"]) == \
+        ("2", "1", "1", "1")
+    assert row["survival_pct"] == "50.0"
+    line = rb.terrain_table(res).splitlines()[2].split()
+    assert line[1:7] == ["2/4", "1", "1", "50", "90", "1"]
+
+
 # --- one compile each --------------------------------------------------------------------------------------
 
 
