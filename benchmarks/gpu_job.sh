@@ -88,9 +88,9 @@ robust() {  # each command's wall time (compile included) goes to $OUT/robust/NA
     for c in "robustness terrain:robustness_terrain" "robustness push:robustness_push" "analyse modules:modules" "stim:stim"; do
       t=$SECONDS; python -m reflexjax.cli ${c%%:*} $p --out $d/${c##*:} > $d/${c##*:}.log 2>&1
       echo "reflexjax ${c%%:*} $p --out ${c##*:}: rc=$? wall $((SECONDS - t)) s" | tee -a $d/times.txt
+      tar czf $OUT/robust.tgz -C $OUT robust  # after each command: a call cut at its limit keeps the finished ones
     done
   done
-  tar czf $OUT/robust.tgz -C $OUT robust
 }
 case $job in
   flat|terrain|all|ramp|m6) sweep $job ;;
