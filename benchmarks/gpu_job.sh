@@ -24,6 +24,7 @@
 #                          resumes from runs/sweep_rough, else from the committed experiments/results/sweep_rough
 #   robust                 issue 7's four commands (robustness terrain, push, analyse modules, stim) for each
 #                          PARAMS:NAME in $ROBUST (default the shipped gait), into $OUT/robust.tgz (NAME/...)
+#   robust_par             the same with the four commands of each gait side by side (shorter device time)
 # Results are tarred into $OUT (the device returns files at most two folders deep).
 source benchmarks/gpu_setup.sh || exit 1
 # (not --xla_gpu_deterministic_ops: its cost on MJX scatters was not measured; GPU resume is then not bitwise)
@@ -92,6 +93,22 @@ robust() {  # each command's wall time (compile included) goes to $OUT/robust/NA
     done
   done
 }
+robust_par() {  # robust with each gait's four commands side by side: their compiles overlap on the host's cores
+  # and each process gets a fifth of the GPU memory; times.txt says that the wall times are of shared runs
+  for pair in ${ROBUST:-experiments/results/walk_1p2/best_params.json:walk_1p2}; do
+    p=${pair%%:*}; n=${pair##*:}; d=$OUT/robust/$n; mkdir -p $d; t0=$SECONDS
+    for c in "robustness terrain:robustness_terrain" "robustness push:robustness_push" "analyse modules:modules" "stim:stim"; do
+      ( t=$SECONDS; XLA_PYTHON_CLIENT_MEM_FRACTION=0.2 python -m reflexjax.cli ${c%%:*} $p --out $d/${c##*:} \
+          > $d/${c##*:}.log 2>&1
+        echo "reflexjax ${c%%:*} $p --out ${c##*:}: rc=$? wall $((SECONDS - t)) s (four commands side by side on one GPU)" \
+          | tee -a $d/times.txt
+        tar czf $OUT/robust_${n}_${c##*:}.tgz -C $OUT robust/$n/${c##*:} robust/$n/${c##*:}.log ) &
+    done
+    wait
+    echo "the four side by side: wall $((SECONDS - t0)) s" | tee -a $d/times.txt
+  done
+  tar czf $OUT/robust.tgz -C $OUT robust && rm -f $OUT/robust_*.tgz
+}
 case $job in
   flat|terrain|all|ramp|m6) sweep $job ;;
   all+bench) sweep all; bench ;;
@@ -102,6 +119,7 @@ case $job in
   det) det ;;
   rough) rough ;;
   robust) robust ;;
+  robust_par) robust_par ;;
   split+rough) split; limit=$((limit - SECONDS)); rough ;;
 esac
 nvidia-smi --query-gpu=name --format=csv,noheader

@@ -153,7 +153,7 @@ def _cmd_evaluate(a: argparse.Namespace) -> int:
     ro = build_rollout(cfg, duration=a.duration)
     s = evaluate_raw(ro, raw)
     e = cfg.evaluation
-    res = summary_dict(s, e.v_tgt, e.cost, e.yaw_weight, e.heading_tgt)
+    res = summary_dict(s, e.v_tgt, e.cost, e.yaw_weight, e.heading_tgt, e.min_distance)
     res["metabolic_model"] = cfg.evaluation.metabolic
     res["params"] = a.params
     if a.json:

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import dataclasses
 import difflib
+import math
 import tomllib
 from pathlib import Path
 from typing import Any
@@ -22,6 +23,7 @@ from reflexjax.terrain import TerrainCfg
 STRATEGIES = ("cma_es", "sep_cma_es", "open_es")
 RESTARTS = ("none", "ipop", "bipop")
 SCENARIO_COSTS = ("worst", "mean")  # [evaluation] scenario_cost
+FINAL_SCENARIOS = ("first", "all")  # [optimizer] final_scenarios
 
 
 @dataclasses.dataclass(frozen=True)
@@ -69,6 +71,7 @@ class EvalCfg:
     cost: str = "eqn1"  # "eqn1" (spec §7.1), "turn" (|v| term, minus yaw_weight × yaw rate) or "heading"
     yaw_weight: float = 100.0  # turn: cost per rad/s of (left) yaw rate; heading: per rad short of heading_tgt
     heading_tgt: float = 50.0  # heading: the (left) change of walking direction sought (deg)
+    min_distance: float = 0.0  # m [R]: a world ending without a fall short of this CoM advance costs a fall there
 
     def speed_offsets(self) -> tuple[float, ...]:
         return tuple(self.speed_jitter * k for k in range(self.scenarios))
@@ -86,6 +89,8 @@ class OptCfg:
     learning_rate: float = 0.05  # open_es: optax Adam learning rate
     final_samples: int = 0  # populations drawn from the final distribution for the final selection
     final_speed_tol: float = 0.05  # m/s: final selection prefers steady sets this close to v_tgt
+    final_scenarios: str = "first"  # final selection ranks by scenario 0 alone ("first") or by the run's
+    # fitness over all S scenarios ("all": rough ground, where one seed lets a slow non-faller win)
     stop_at_target: bool = False  # end at the first generation whose best is steady within target_speed_tol
     target_speed_tol: float = 0.0  # m/s: stop_at_target's in-batch tolerance (0 = final_speed_tol); a margin
     # inside final_speed_tol keeps the single-world re-evaluation (other batch shape, device) in the band
@@ -269,6 +274,8 @@ def validate(cfg: Config, base_dir: Path | None = None) -> None:
         bad("evaluation", "metabolic", f"must be one of {sorted(MODELS)}, got {e.metabolic!r}")
     if not 1 <= e.scenarios <= 64:
         bad("evaluation", "scenarios", f"must be in [1, 64], got {e.scenarios}")
+    if not (math.isfinite(e.min_distance) and e.min_distance >= 0):
+        bad("evaluation", "min_distance", f"must be a distance >= 0 m (0 = off), got {e.min_distance}")
     if e.scenario_cost not in SCENARIO_COSTS:
         bad("evaluation", "scenario_cost", f"must be one of {SCENARIO_COSTS}, got {e.scenario_cost!r}")
     if not 0 <= e.speed_jitter <= 1:
@@ -292,6 +299,8 @@ def validate(cfg: Config, base_dir: Path | None = None) -> None:
     if not 0 <= o.target_speed_tol <= o.final_speed_tol:
         bad("optimizer", "target_speed_tol", f"must be in [0, final_speed_tol = {o.final_speed_tol}] "
             f"(0 = final_speed_tol), got {o.target_speed_tol}")
+    if o.final_scenarios not in FINAL_SCENARIOS:
+        bad("optimizer", "final_scenarios", f"must be one of {FINAL_SCENARIOS}, got {o.final_scenarios!r}")
     if not o.final_speed_tol > 0:
         bad("optimizer", "final_speed_tol", f"must be positive, got {o.final_speed_tol}")
     if not o.learning_rate > 0:

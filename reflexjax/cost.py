@@ -22,17 +22,24 @@ D_MAX = 1.0e4  # d_steady band (m): (b) ∈ [c0, c0 + D_MAX]
 WORST = 2 * C0 + X_MAX
 
 
-def _eqn1(s: Summary, c_steady: jax.Array, c0: float) -> jax.Array:
+def _eqn1(s: Summary, c_steady: jax.Array, c0: float, min_distance: float = 0.0) -> jax.Array:
     """Branches (a) fall, (b) not steady of eqn (1) around a steady-branch value ``c_steady`` (clipped to
-    [0, c0 − 1]); any non-finite result becomes :data:`WORST`."""
+    [0, c0 − 1]); any non-finite result becomes :data:`WORST`.
+
+    ``min_distance`` > 0 (m, [R], rough ground): a world that ends without a fall before its CoM has moved
+    this far forward is scored as a fall there (branch (a), 2 c0 − x). Eqn (1) as printed puts every
+    non-faller, however slow, ahead of every faller, so on a track that no candidate crosses yet a set
+    that shuffles or stands wins; with the goal, only progress orders such sets.
+    """
     a = 2 * c0 - jnp.clip(s.distance, -X_MAX, X_MAX)
     b = c0 + jnp.clip(s.d_steady, 0.0, D_MAX)
     c = jnp.clip(c_steady, 0.0, c0 - 1.0)
-    j = jnp.where(s.fell, a, jnp.where(s.steady, c, b))
+    fell = s.fell | (s.distance < min_distance) if min_distance > 0 else s.fell
+    j = jnp.where(fell, a, jnp.where(s.steady, c, b))
     return jnp.where(jnp.isfinite(j), j, WORST)
 
 
-def cost_eqn1(s: Summary, v_tgt: jax.Array | float, c0: float = C0) -> jax.Array:
+def cost_eqn1(s: Summary, v_tgt: jax.Array | float, c0: float = C0, min_distance: float = 0.0) -> jax.Array:
     """Eqn (1) for one summary (or a batch); ``v_tgt`` is the forward target speed (m/s) or a 2-vector.
 
     Ordering: (a) ≥ 2c0 − X_MAX > c0 + D_MAX ≥ (b) ≥ c0 > c0 − 1 ≥ (c), since X_MAX + D_MAX < c0.
@@ -40,7 +47,7 @@ def cost_eqn1(s: Summary, v_tgt: jax.Array | float, c0: float = C0) -> jax.Array
     v_tgt = jnp.asarray(v_tgt, jnp.float32)
     if v_tgt.ndim == 0:
         v_tgt = jnp.stack([v_tgt, 0.0 * v_tgt])
-    return _eqn1(s, 100.0 * jnp.linalg.norm(s.v_avg - v_tgt, axis=-1) + s.cost_of_transport, c0)
+    return _eqn1(s, 100.0 * jnp.linalg.norm(s.v_avg - v_tgt, axis=-1) + s.cost_of_transport, c0, min_distance)
 
 
 def branch(cost: jax.Array, c0: float = C0) -> jax.Array:
@@ -51,7 +58,8 @@ def branch(cost: jax.Array, c0: float = C0) -> jax.Array:
 YAW_MAX = 2.0  # rad/s: the turning term is offset by yaw_weight × YAW_MAX so that branch (c) stays ≥ 0
 
 
-def cost_turn(s: Summary, v_tgt: jax.Array | float, yaw_weight: float, c0: float = C0) -> jax.Array:
+def cost_turn(s: Summary, v_tgt: jax.Array | float, yaw_weight: float, c0: float = C0,
+              min_distance: float = 0.0) -> jax.Array:
     """Turning variant of eqn (1) (spec §7.1, "maximise the change in trunk yaw"), branch (c) only changes:
 
         J_c = 100 | ‖v_avg‖ − v_tgt | + C_E + yaw_weight · (YAW_MAX − min(ω, YAW_MAX))
@@ -62,11 +70,11 @@ def cost_turn(s: Summary, v_tgt: jax.Array | float, yaw_weight: float, c0: float
     v_tgt = jnp.asarray(v_tgt, jnp.float32)
     speed = jnp.linalg.norm(s.v_avg, axis=-1)
     turn = yaw_weight * (YAW_MAX - jnp.minimum(s.yaw_rate, YAW_MAX))
-    return _eqn1(s, 100.0 * jnp.abs(speed - v_tgt) + s.cost_of_transport + turn, c0)
+    return _eqn1(s, 100.0 * jnp.abs(speed - v_tgt) + s.cost_of_transport + turn, c0, min_distance)
 
 
 def cost_heading(s: Summary, v_tgt: jax.Array | float, yaw_weight: float, heading_tgt: float,
-                 c0: float = C0) -> jax.Array:
+                 c0: float = C0, min_distance: float = 0.0) -> jax.Array:
     """Direction change (spec §8, unsteady behaviours): branch (c) of eqn (1) becomes
 
         J_c = 100 | ‖v_avg‖ − v_tgt | + C_E + yaw_weight · max(0, ψ_tgt − Δψ)
@@ -79,14 +87,15 @@ def cost_heading(s: Summary, v_tgt: jax.Array | float, yaw_weight: float, headin
     v_tgt = jnp.asarray(v_tgt, jnp.float32)
     speed = jnp.linalg.norm(s.v_avg, axis=-1)
     short = yaw_weight * jnp.maximum(heading_tgt - s.walk_direction, 0.0)
-    return _eqn1(s, 100.0 * jnp.abs(speed - v_tgt) + s.cost_of_transport + short, c0)
+    return _eqn1(s, 100.0 * jnp.abs(speed - v_tgt) + s.cost_of_transport + short, c0, min_distance)
 
 
-def cost_for(kind: str, s: Summary, v_tgt: float, yaw_weight: float = 0.0, heading_tgt_deg: float = 0.0
-             ) -> jax.Array:
-    """The configured objective (``evaluation.cost``; ``heading_tgt_deg`` only for "heading")."""
+def cost_for(kind: str, s: Summary, v_tgt: float, yaw_weight: float = 0.0, heading_tgt_deg: float = 0.0,
+             min_distance: float = 0.0) -> jax.Array:
+    """The configured objective (``evaluation.cost``; ``heading_tgt_deg`` only for "heading";
+    ``min_distance``: ``evaluation.min_distance``, see :func:`_eqn1`)."""
     if kind == "turn":
-        return cost_turn(s, v_tgt, yaw_weight)
+        return cost_turn(s, v_tgt, yaw_weight, min_distance=min_distance)
     if kind == "heading":
-        return cost_heading(s, v_tgt, yaw_weight, float(np.radians(heading_tgt_deg)))
-    return cost_eqn1(s, v_tgt)
+        return cost_heading(s, v_tgt, yaw_weight, float(np.radians(heading_tgt_deg)), min_distance=min_distance)
+    return cost_eqn1(s, v_tgt, min_distance=min_distance)

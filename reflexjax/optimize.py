@@ -193,6 +193,11 @@ class Optimizer:
         raw = jnp.repeat(self.params_of(pop), self.n_scen, axis=0)
         return raw, scn_mod.tile(self.scns, pop.shape[0])
 
+    def cost(self, summ: Summary) -> jax.Array:
+        """The configured objective of each world (eqn (1) or a variant, with ``min_distance``)."""
+        e = self.cfg.evaluation
+        return cost_for(e.cost, summ, self.v_tgt, e.yaw_weight, e.heading_tgt, e.min_distance)
+
     def score(self, summ: Summary):
         """Robust fitness over an individual's S scenarios: the worst cost (``scenario_cost = "worst"``) or
         their mean (``"mean"``); the logged summary is always the worst scenario's.
@@ -202,7 +207,7 @@ class Optimizer:
         one fall and S − 1 steady walks (≈ 2 c_0 / S) beat S unsteady crossings (≈ c_0) when S > 2.
         """
         e = self.cfg.evaluation
-        cost = cost_for(e.cost, summ, self.v_tgt, e.yaw_weight, e.heading_tgt).reshape(-1, self.n_scen)
+        cost = self.cost(summ).reshape(-1, self.n_scen)
         worst = jnp.argmax(cost, axis=1)
         fit = jnp.mean(cost, axis=1) if e.scenario_cost == "mean" else jnp.max(cost, axis=1)
         idx = jnp.arange(cost.shape[0]) * self.n_scen + worst
@@ -440,6 +445,12 @@ class Optimizer:
         is, among the steady candidates whose speed is within ``final_speed_tol`` of v_tgt, the one with the
         lowest eqn-(1) cost; if there is none, the lowest cost overall.
 
+        With ``final_scenarios = "all"`` (and S > 1 scenarios) the ranking uses every scenario instead of the
+        first: a candidate is "within tolerance" only if it walks steadily within ``final_speed_tol`` in all
+        S, and its cost is the run's own fitness (``scenario_cost``) over one batch of the S worlds. On rough
+        ground the first seed alone lets a slow non-faller win (eqn (1) branch (b)). The shipped summary is
+        still the kept set's single-world evaluation of scenario 0, the one ``reflexjax evaluate`` repeats.
+
         A gait on the edge of the six-steady-steps test can pass inside a batch and fail alone (float
         rounding differs with the batch shape and the dynamics are chaotic); selecting by the single-world
         evaluation makes the shipped numbers reproducible by the user's own command.
@@ -457,17 +468,35 @@ class Optimizer:
                 pop, _ = strat.ask(jax.random.key(1000 + k), state, sparams)
                 pop = np.asarray(prm.clip_raw(self._split(pop))).reshape(pop.shape)
                 cands += [(f"sample{k}_{i}", p) for i, p in enumerate(pop)]
+        every = o.final_scenarios == "all" and self.n_scen > 1
+        if every:  # the run's S scenarios, for the final rollout's tile and obstacle counts
+            fn_all = rollout.make_batch_fn(scenarios=scn_mod.for_config(
+                self.cfg.terrain, e.speed_offsets(), rollout.n_tiles, rollout.n_obstacles))
         rows, scored = [], []
         for name, p in cands:
             if p is None:
                 continue
             raw = np.asarray(self.params_of(jnp.asarray(p, jnp.float32)))
             s = evaluate_raw(rollout, raw, fn)
-            c = float(cost_for(e.cost, jax.tree.map(jnp.asarray, s), self.v_tgt, e.yaw_weight, e.heading_tgt))
+            c = float(self.cost(jax.tree.map(jnp.asarray, s)))
             ok = bool(s.steady) and abs(float(s.speed) - self.v_tgt) <= o.final_speed_tol
-            rows.append({"candidate": name, "cost": c, "steady": bool(s.steady), "fell": bool(s.fell),
-                         "speed_mps": float(s.speed), "within_speed_tol": ok})
-            scored.append(((not ok, c), raw, s, name))
+            row = {"candidate": name, "cost": c, "steady": bool(s.steady), "fell": bool(s.fell),
+                   "speed_mps": float(s.speed), "within_speed_tol": ok}
+            key = (not ok, c)
+            if every:
+                sa = fn_all(jnp.asarray(raw, jnp.float32)[None])
+                fit, _ = self.score(sa)
+                steady, speed = np.asarray(sa.steady), np.asarray(sa.speed)
+                ok_all = bool(steady.all() and (np.abs(speed - self.v_tgt) <= o.final_speed_tol).all())
+                costs = self.cost(sa)
+                row.update({"scenario_fitness": float(fit[0]), "scenario_costs": [float(x) for x in np.asarray(costs)],
+                            "scenarios_steady": int(steady.sum()),
+                            "scenarios_fell": int(np.asarray(sa.fell).sum()),
+                            "scenario_distance_m": [float(d) for d in np.asarray(sa.distance)],
+                            "within_speed_tol_all": ok_all})
+                key = (not ok_all, float(fit[0]))
+            rows.append(row)
+            scored.append((key, raw, s, name))
         _, raw, s, name = min(scored, key=lambda t: t[0])
         return raw, s, name, rows
 
@@ -483,19 +512,19 @@ class Optimizer:
         e = self.cfg.evaluation
         best, s, chosen, rows = self.select_final(host, state)
         meta = {"source": "reflexjax optimize", "config_file": self.cfg.source, "generations": host["generation"],
-                "cost": float(cost_for(e.cost, jax.tree.map(jnp.asarray, s), self.v_tgt, e.yaw_weight,
-                                       e.heading_tgt)),
+                "cost": float(self.cost(jax.tree.map(jnp.asarray, s))),
                 "candidate": chosen, "config": self.cfg.to_dict()}
         prm.save_json(self.out / "best_params.json", prm.snap_to_bounds(best), meta=meta,
                       sequence=self.sched is not None)
         summary = {
-            **summary_dict(s, self.v_tgt, e.cost, e.yaw_weight, e.heading_tgt),
+            **summary_dict(s, self.v_tgt, e.cost, e.yaw_weight, e.heading_tgt, e.min_distance),
             "metabolic_model": self.cfg.evaluation.metabolic,
             "generations": host["generation"], "population": self.cfg.optimizer.population,
             "strategy": self.cfg.optimizer.strategy, "restarts": host["restart"],
             "wall_time_s": host["wall_s"], "optimisation_devices": host.get("devices", []),
             "final_selection_device": device_name(), "config": self.cfg.source,
-            "best_cost_during_run": host["best_cost"], "selected_candidate": chosen, "candidates": rows,
+            "best_cost_during_run": host["best_cost"], "selected_candidate": chosen,
+            "final_scenarios": self.cfg.optimizer.final_scenarios if self.n_scen > 1 else "first", "candidates": rows,
         }
         if self.cfg.optimizer.stop_at_target:
             summary["target_generation"] = host.get("target_generation")
@@ -573,9 +602,9 @@ def evaluate_raw(rollout: Rollout, raw: np.ndarray | jax.Array, fn=None) -> Summ
 
 
 def summary_dict(s: Summary, v_tgt: float, cost_kind: str = "eqn1", yaw_weight: float = 0.0,
-                 heading_tgt: float = 0.0) -> dict[str, Any]:
+                 heading_tgt: float = 0.0, min_distance: float = 0.0) -> dict[str, Any]:
     """The JSON record of one evaluation (``reflexjax evaluate --json``)."""
-    cost = float(cost_for(cost_kind, jax.tree.map(jnp.asarray, s), v_tgt, yaw_weight, heading_tgt))
+    cost = float(cost_for(cost_kind, jax.tree.map(jnp.asarray, s), v_tgt, yaw_weight, heading_tgt, min_distance))
     yaw_rate = float(np.asarray(s.yaw_rate))
     speed = float(np.asarray(s.speed))
 

@@ -272,3 +272,39 @@ def test_scenario_cost_rejects_unknown(tmp_path):
     cfg = _write(tmp_path, "bad.toml", "[evaluation]\nscenario_cost = 'median'\n")
     r = call_cli("optimize", cfg, "--out", str(tmp_path / "o"))
     assert r.returncode == 2 and "scenario_cost" in r.stderr and "Traceback" not in r.stderr, r.stderr
+
+
+def test_final_selection_over_all_scenarios(smoke_cfg, smoke_rollout, tmp_path):
+    """[optimizer] final_scenarios = "all": every candidate is run in the config's S scenarios and the kept
+    one has the lowest (not within tolerance in all S, run fitness) key; its summary stays scenario 0's."""
+    from reflexjax.config import override
+
+    cfg = override(smoke_cfg, "optimizer", final_scenarios="all")
+    opt = Optimizer(cfg, tmp_path, rollout=smoke_rollout[0])
+    x0 = np.asarray(opt.x0)
+    host = {"best_params": x0, "mean": x0 * np.float32(1.3), "top_params": [x0 * np.float32(0.7)]}
+    _, s, chosen, rows = opt.select_final(host)
+    assert [r["candidate"] for r in rows] == ["best_so_far", "mean", "last_generation_0"]
+    for r in rows:
+        assert len(r["scenario_costs"]) == len(r["scenario_distance_m"]) == cfg.evaluation.scenarios == 2
+        assert np.isfinite(r["scenario_costs"]).all()
+        assert r["scenario_fitness"] == pytest.approx(max(r["scenario_costs"]), rel=1e-6)  # scenario_cost "worst"
+        assert 0 <= r["scenarios_steady"] <= 2 and 0 <= r["scenarios_fell"] <= 2
+        # scenario 0 of the batch is the world of the single-world evaluation (batch shape aside)
+        assert r["scenario_costs"][0] == pytest.approx(r["cost"], rel=1e-3)
+    assert len({r["scenario_fitness"] for r in rows}) == 3  # the three candidates differ
+    best = min(rows, key=lambda r: (not r["within_speed_tol_all"], r["scenario_fitness"]))
+    assert chosen == best["candidate"]
+    assert float(s.distance) == pytest.approx(best["scenario_distance_m"][0], abs=0.02)
+
+
+def test_final_scenarios_rejects_unknown(tmp_path):
+    cfg = _write(tmp_path, "bad.toml", "[optimizer]\nfinal_scenarios = 'some'\n")
+    r = call_cli("optimize", cfg, "--out", str(tmp_path / "o"))
+    assert r.returncode == 2 and "final_scenarios" in r.stderr and "Traceback" not in r.stderr, r.stderr
+
+
+def test_min_distance_rejects_negative(tmp_path):
+    cfg = _write(tmp_path, "bad.toml", "[evaluation]\nmin_distance = -1.0\n")
+    r = call_cli("optimize", cfg, "--out", str(tmp_path / "o"))
+    assert r.returncode == 2 and "min_distance" in r.stderr and "Traceback" not in r.stderr, r.stderr

@@ -78,6 +78,27 @@ def test_cost_eqn1_ordering_and_values():
     assert np.isfinite(float(cost_eqn1(nan, 1.2)))
 
 
+@pytest.mark.parametrize("kind", ["eqn1", "turn", "heading"])
+def test_min_distance_scores_a_short_non_faller_as_a_fall(kind):
+    """[evaluation] min_distance: a world that ends upright short of the goal costs a fall at its distance
+    (branch (a)); past the goal, and for fallers, eqn (1) is unchanged; 0 turns it off."""
+    from reflexjax.cost import cost_for
+
+    args = (kind, 1.2, 100.0, 50.0)
+    c = lambda s, md: float(cost_for(args[0], s, *args[1:], min_distance=md))
+    shuffler = _summary(steady=False, d_steady=0.7, distance=11.0)  # slow, never falls
+    walker = _summary(fell=True, steady=False, distance=25.0)  # walks 25 m, then falls
+    assert c(shuffler, 0.0) == pytest.approx(C0 + 0.7) and c(shuffler, 0.0) < c(walker, 0.0)  # eqn (1) as printed
+    assert c(shuffler, 24.0) == pytest.approx(2 * C0 - 11.0) and c(shuffler, 24.0) > c(walker, 24.0)
+    assert c(walker, 24.0) == c(walker, 0.0) == pytest.approx(2 * C0 - 25.0)
+    far = _summary(steady=False, d_steady=0.7, distance=30.0)
+    assert c(far, 24.0) == pytest.approx(C0 + 0.7)
+    steady = _summary(distance=30.0)
+    assert c(steady, 24.0) == c(steady, 0.0) < C0
+    short_steady = _summary(distance=20.0)  # steady but short of the goal: a fall at 20 m
+    assert c(short_steady, 24.0) == pytest.approx(2 * C0 - 20.0)
+
+
 def test_cost_heading_uses_walking_direction():
     """Direction change cost (docs/unsteady.md): the path direction of the last six steps, not the trunk yaw."""
     from reflexjax.cost import cost_for
