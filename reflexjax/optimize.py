@@ -206,12 +206,13 @@ class Optimizer:
         smoother score than the shortest distance. It does not keep eqn (1)'s branch order across scenarios:
         one fall and S − 1 steady walks (≈ 2 c_0 / S) beat S unsteady crossings (≈ c_0) when S > 2.
         """
-        e = self.cfg.evaluation
         cost = self.cost(summ).reshape(-1, self.n_scen)
-        worst = jnp.argmax(cost, axis=1)
-        fit = jnp.mean(cost, axis=1) if e.scenario_cost == "mean" else jnp.max(cost, axis=1)
-        idx = jnp.arange(cost.shape[0]) * self.n_scen + worst
-        return fit, jax.tree.map(lambda a: a[idx], summ)
+        idx = jnp.arange(cost.shape[0]) * self.n_scen + jnp.argmax(cost, axis=1)
+        return self.fitness(cost), jax.tree.map(lambda a: a[idx], summ)
+
+    def fitness(self, cost: jax.Array) -> jax.Array:
+        """(P, S) scenario costs → (P,) fitness: their max or mean (``scenario_cost``)."""
+        return jnp.mean(cost, axis=1) if self.cfg.evaluation.scenario_cost == "mean" else jnp.max(cost, axis=1)
 
     def tell(self, population: int, key, pop, fit, state):
         strat, sparams = self.strategy(population)
@@ -485,16 +486,16 @@ class Optimizer:
             key = (not ok, c)
             if every:
                 sa = fn_all(jnp.asarray(raw, jnp.float32)[None])
-                fit, _ = self.score(sa)
+                costs = self.cost(sa)
+                fit = float(self.fitness(costs[None])[0])
                 steady, speed = np.asarray(sa.steady), np.asarray(sa.speed)
                 ok_all = bool(steady.all() and (np.abs(speed - self.v_tgt) <= o.final_speed_tol).all())
-                costs = self.cost(sa)
-                row.update({"scenario_fitness": float(fit[0]), "scenario_costs": [float(x) for x in np.asarray(costs)],
+                row.update({"scenario_fitness": fit, "scenario_costs": [float(x) for x in np.asarray(costs)],
                             "scenarios_steady": int(steady.sum()),
                             "scenarios_fell": int(np.asarray(sa.fell).sum()),
                             "scenario_distance_m": [float(d) for d in np.asarray(sa.distance)],
                             "within_speed_tol_all": ok_all})
-                key = (not ok_all, float(fit[0]))
+                key = (not ok_all, fit)
             rows.append(row)
             scored.append((key, raw, s, name))
         _, raw, s, name = min(scored, key=lambda t: t[0])

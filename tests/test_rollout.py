@@ -84,8 +84,9 @@ def test_min_distance_scores_a_short_non_faller_as_a_fall(kind):
     (branch (a)); past the goal, and for fallers, eqn (1) is unchanged; 0 turns it off."""
     from reflexjax.cost import cost_for
 
-    args = (kind, 1.2, 100.0, 50.0)
-    c = lambda s, md: float(cost_for(args[0], s, *args[1:], min_distance=md))
+    def c(s, md):
+        return float(cost_for(kind, s, 1.2, 100.0, 50.0, min_distance=md))
+
     shuffler = _summary(steady=False, d_steady=0.7, distance=11.0)  # slow, never falls
     walker = _summary(fell=True, steady=False, distance=25.0)  # walks 25 m, then falls
     assert c(shuffler, 0.0) == pytest.approx(C0 + 0.7) and c(shuffler, 0.0) < c(walker, 0.0)  # eqn (1) as printed
