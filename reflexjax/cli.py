@@ -142,7 +142,7 @@ def _cmd_sweep(a: argparse.Namespace) -> int:
 
 def _cmd_evaluate(a: argparse.Namespace) -> int:
     from reflexjax import params as prm
-    from reflexjax.optimize import build_rollout, evaluate_raw, summary_dict
+    from reflexjax.optimize import build_rollout, evaluate_raw, evaluation_summary
 
     cfg = _cfg_for_params(a.config, a.params)
     raw = prm.load_for(a.params, cfg.schedule.active)
@@ -152,8 +152,7 @@ def _cmd_evaluate(a: argparse.Namespace) -> int:
         raise UserError(f"--duration must be positive, got {a.duration}")
     ro = build_rollout(cfg, duration=a.duration)
     s = evaluate_raw(ro, raw)
-    e = cfg.evaluation
-    res = summary_dict(s, e.v_tgt, e.cost, e.yaw_weight, e.heading_tgt, e.min_distance)
+    res = evaluation_summary(s, cfg.evaluation)
     res["metabolic_model"] = cfg.evaluation.metabolic
     res["params"] = a.params
     if a.json:

@@ -28,7 +28,7 @@ from evosax.algorithms import CMA_ES, Open_ES, Sep_CMA_ES
 from reflexjax import params as prm
 from reflexjax import scenario as scn_mod
 from reflexjax.body import load_body
-from reflexjax.config import Config, init_params_path, schedule_paths
+from reflexjax.config import Config, EvalCfg, init_params_path, schedule_paths
 from reflexjax.cost import C0, cost_for
 from reflexjax.errors import UserError
 from reflexjax.rollout import Rollout, RolloutConfig, Summary
@@ -518,7 +518,7 @@ class Optimizer:
         prm.save_json(self.out / "best_params.json", prm.snap_to_bounds(best), meta=meta,
                       sequence=self.sched is not None)
         summary = {
-            **summary_dict(s, self.v_tgt, e.cost, e.yaw_weight, e.heading_tgt, e.min_distance),
+            **evaluation_summary(s, e),
             "metabolic_model": self.cfg.evaluation.metabolic,
             "generations": host["generation"], "population": self.cfg.optimizer.population,
             "strategy": self.cfg.optimizer.strategy, "restarts": host["restart"],
@@ -621,6 +621,11 @@ def summary_dict(s: Summary, v_tgt: float, cost_kind: str = "eqn1", yaw_weight: 
         "walking_direction_deg": f(np.degrees(np.asarray(s.walk_direction))) if bool(s.steady) else None,
         "turn_radius_m": (nan_safe(speed / abs(yaw_rate)) if bool(s.steady) and abs(yaw_rate) > 1e-3 else None),
     }
+
+
+def evaluation_summary(s: Summary, e: EvalCfg) -> dict[str, Any]:
+    """``summary_dict`` scored with the config's ``[evaluation]`` (cost kind, yaw weight, heading, min_distance)."""
+    return summary_dict(s, e.v_tgt, e.cost, e.yaw_weight, e.heading_tgt, e.min_distance)
 
 
 def _branch_name(cost: float) -> str:

@@ -17,11 +17,14 @@ import sys
 import time
 from collections.abc import Callable, Iterator, Mapping, Sequence
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
 from reflexjax.errors import UserError, output_folder
+
+if TYPE_CHECKING:
+    from reflexjax.config import EvalCfg
 
 SAMPLE_DT = 0.005  # s between trace rows (rounded to whole control steps)
 N_POINTS = 101  # 0, 1, …, 100 % of the cycle
@@ -548,11 +551,15 @@ Y_CLIP = 1.5  # activation panels: transient contributions beyond this are cut o
 FIGURES = ("kinematics.png", "torques.png", "grf.png", "activations.png")
 
 
-def write_report(out: str | Path, run: TraceRun, v_tgt: float, leg: int = 0,
+def write_report(out: str | Path, run: TraceRun, evaluation: EvalCfg, leg: int = 0,
                  meta: Mapping[str, Any] | None = None, t_from: float = T_FROM,
                  last: int | None = None) -> Report:
-    """Write the four figures, ``summary.md`` and ``cycle.csv`` of a traced rollout into ``out``."""
-    from reflexjax.optimize import summary_dict
+    """Write the four figures, ``summary.md`` and ``cycle.csv`` of a traced rollout into ``out``.
+
+    ``evaluation`` is the config's ``[evaluation]`` table: the summary's cost is scored with its cost kind,
+    target speed and ``min_distance``, as ``reflexjax evaluate`` scores it.
+    """
+    from reflexjax.optimize import evaluation_summary
 
     out = _make_dir(out)
     tr = run.trace
@@ -567,7 +574,7 @@ def write_report(out: str | Path, run: TraceRun, v_tgt: float, leg: int = 0,
     _mech_figure(out / "grf.png", avg, GRF, 3, r, leg, f"ground reaction force ({who} foot, heading frame)")
     _activation_figure(out / "activations.png", avg, leg)
     _write_csv(out / "cycle.csv", avg)
-    ev = summary_dict(run.summary, v_tgt)
+    ev = evaluation_summary(run.summary, evaluation)
     names = [*FIGURES, "summary.md", "cycle.csv"]
     sw = float(run.rollout.cfg.switch_time)
     steps = None
@@ -705,7 +712,7 @@ def report_command(source: str, out: str, config: str | None, duration: float | 
     """``reflexjax report SOURCE --out DIR``: one traced rollout → figures, summary.md, cycle.csv."""
     raw, cfg, params = load_source(source, config)
     run = run_trace(cfg, raw, duration)
-    rep = write_report(out, run, cfg.evaluation.v_tgt, meta={"params": params, "config": cfg.source,
+    rep = write_report(out, run, cfg.evaluation, meta={"params": params, "config": cfg.source,
                                                              "duration_s": run.rollout.cfg.duration})
     _print_report(rep)
     return 0
@@ -789,7 +796,7 @@ def demo_params() -> tuple[np.ndarray, Any, str, bool]:
 
 def demo_command(out: str, duration: float) -> int:
     """``reflexjax demo``: evaluate the shipped gait, write summary.json, the report and a video."""
-    from reflexjax.optimize import device_name, evaluate_raw, summary_dict
+    from reflexjax.optimize import device_name, evaluate_raw, evaluation_summary
     from reflexjax.render import RenderUnavailable, render_trace
 
     out_dir = _make_dir(out)
@@ -805,8 +812,8 @@ def demo_command(out: str, duration: float) -> int:
     with Status().stage("evaluating (the same call as `reflexjax evaluate`)"):
         evaluated = evaluate_raw(run.rollout, raw)
     summary: dict[str, Any] = {
-        **summary_dict(evaluated, cfg.evaluation.v_tgt),
-        "traced_run": {k: v for k, v in summary_dict(run.summary, cfg.evaluation.v_tgt).items()
+        **evaluation_summary(evaluated, cfg.evaluation),
+        "traced_run": {k: v for k, v in evaluation_summary(run.summary, cfg.evaluation).items()
                        if k in ("fell", "steady", "speed_mps", "cost_of_transport", "distance_m")},
         "metabolic_model": cfg.evaluation.metabolic, "params": label, "shipped_gait": shipped,
         "config": cfg.source,
@@ -819,7 +826,7 @@ def demo_command(out: str, duration: float) -> int:
     with status.stage("writing the gait-cycle report"):
         meta = {"params": label, "config": cfg.source, "duration_s": run.rollout.cfg.duration,
                 "device": summary["device"]}
-        rep = write_report(out_dir, run, cfg.evaluation.v_tgt, meta=meta)
+        rep = write_report(out_dir, run, cfg.evaluation, meta=meta)
     summary["report"] = {"dir": str(out_dir), "cycles": rep.average.n_used if not rep.average.partial else 0,
                          "note": rep.average.note, "stance_pct": rep.average.stance_pct,
                          "r_vs_human": rep.r}

@@ -186,3 +186,15 @@ def test_transition_steps_synthetic():
     # the stride 2.5–3.5 s runs 1.2 m forward and 0.3 m left
     assert rows[-1]["direction_deg"] == pytest.approx(np.degrees(np.arctan2(0.3, 1.2)), abs=1e-6)
     assert rows[-1]["speed_mps"] == pytest.approx(np.hypot(1.2, 0.3), rel=1e-6)
+
+
+def test_report_scores_with_the_config_evaluation(traced, tmp_path: Path, smoke_cfg):
+    """The report's cost follows ``[evaluation]`` (here ``min_distance``), as ``reflexjax evaluate`` does."""
+    import dataclasses
+
+    _, run = traced
+    assert not bool(run.summary.fell) and float(run.summary.distance) < 50.0  # upright and short after 1 s
+    plain = report.write_report(tmp_path / "plain", run, smoke_cfg.evaluation)
+    far = report.write_report(tmp_path / "far", run, dataclasses.replace(smoke_cfg.evaluation, min_distance=50.0))
+    assert plain.evaluation["cost_branch"] != "fell"
+    assert far.evaluation["cost_branch"] == "fell" and far.evaluation["cost"] > plain.evaluation["cost"]
