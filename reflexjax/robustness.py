@@ -185,6 +185,19 @@ class TerrainResult:
         return 100.0 * self.crossed.mean(axis=1)
 
 
+def wilson_interval(k: np.ndarray, n: int, z: float = 1.959964) -> tuple[np.ndarray, np.ndarray]:
+    """Wilson score interval (default 95 %) of a share ``k / n`` of binomial trials, in %.
+
+    With 20 trials a measured 80 % is [58.4, 91.9] %: the paper's Table 1A (also from 20 terrains per
+    height) is matched where its value lies inside this interval.
+    """
+    k = np.asarray(k, float)
+    p, z2 = k / n, z * z
+    centre = (p + z2 / (2 * n)) / (1 + z2 / n)
+    half = z * np.sqrt(p * (1 - p) / n + z2 / (4 * n * n)) / (1 + z2 / n)
+    return 100.0 * np.clip(centre - half, 0.0, 1.0), 100.0 * np.clip(centre + half, 0.0, 1.0)
+
+
 def terrain_profiles(heights_cm: Sequence[float], trials: int, seed: int = 0) -> np.ndarray:
     """Height profiles (H, K, ncol) in m on the test track's grid: trial k of height h uses seed + k."""
     t = _trial_terrain(0.0)
@@ -251,14 +264,15 @@ def write_terrain(res: TerrainResult, out: str | Path, meta: dict[str, Any] | No
     with f_sum.open("w", newline="") as fh:
         w = csv.writer(fh)
         w.writerow(["height_cm", "trials", "crossed", "fell_before_crossing", "timeout", "fell_after_crossing",
-                    "survival_pct", "paper_pct", "mean_x_reached_m"])
+                    "survival_pct", "paper_pct", "mean_x_reached_m", "survival_ci95_lo_pct", "survival_ci95_hi_pct"])
+        lo, hi = wilson_interval(res.crossed.sum(axis=1), res.crossed.shape[1])
         for i, h in enumerate(res.heights_cm):
             c, f = res.crossed[i], res.fell[i]
             paper = PAPER_TERRAIN.get(float(h))
             w.writerow([f"{h:g}", c.size, int(c.sum()), int((f & ~c).sum()), int((~c & ~f).sum()),
                         int((f & c).sum()),
                         f"{100.0 * c.mean():.1f}", "" if paper is None else f"{paper:g}",
-                        f"{res.x0 + res.distance[i].mean():.3f}"])
+                        f"{res.x0 + res.distance[i].mean():.3f}", f"{lo[i]:.1f}", f"{hi[i]:.1f}"])
     with f_tr.open("w", newline="") as fh:
         w = csv.writer(fh)
         w.writerow(["height_cm", "trial", "seed", "crossed", "fell", "fall_time_s", "distance_m", "x_reached_m",
@@ -282,6 +296,8 @@ def _terrain_png(res: TerrainResult, path: Path) -> None:
     import matplotlib.pyplot as plt
 
     fig, ax = plt.subplots(figsize=(5.5, 3.8))
+    lo, hi = wilson_interval(res.crossed.sum(axis=1), res.crossed.shape[1])
+    ax.fill_between(res.heights_cm, lo, hi, color="C0", alpha=0.15, lw=0, label="95 % interval (Wilson)")
     ax.plot(res.heights_cm, res.survival_pct, "o-", color="C0", label=f"reflexjax ({res.crossed.shape[1]} trials)")
     ph = sorted(PAPER_TERRAIN)
     ax.plot(ph, [PAPER_TERRAIN[h] for h in ph], "s--", color="k", alpha=0.6, label="paper (Table 1A)")
@@ -302,13 +318,15 @@ def terrain_table(res: TerrainResult) -> str:
     lines = [f"rough terrain (x {ROUGH_START:g}–{ROUGH_START + ROUGH_LENGTH:g} m, crossed = CoM past x = "
              f"{res.x_cross:g} m within {res.duration:.1f} s)",
              f"{'max step (cm)':>14} {'crossed':>8} {'fell':>5} {'timeout':>8} {'ours %':>7} {'paper %':>8} "
-             f"{'fell later':>10}"]
+             f"{'fell later':>10} {'95 % interval':>14}"]
+    lo, hi = wilson_interval(res.crossed.sum(axis=1), res.crossed.shape[1])
     for i, h in enumerate(res.heights_cm):
         c, f = res.crossed[i], res.fell[i]
         lines.append(f"{'±' + format(h, 'g'):>14} {int(c.sum()):>4}/{c.size:<3} {int((f & ~c).sum()):>5} "
                      f"{int((~c & ~f).sum()):>8} {100 * c.mean():>7.0f} {_fmt(PAPER_TERRAIN.get(float(h))):>8} "
-                     f"{int((f & c).sum()):>10}")
-    lines.append("(crossed + fell + timeout = trials; 'fell later': crossed, then fell before the end)")
+                     f"{int((f & c).sum()):>10} {f'{lo[i]:.0f}–{hi[i]:.0f}':>14}")
+    lines.append("(crossed + fell + timeout = trials; 'fell later': crossed, then fell before the end; "
+                 "95 % interval: Wilson score interval of ours %)")
     return "\n".join(lines)
 
 

@@ -85,8 +85,16 @@ def test_terrain_counts_add_up(tmp_path) -> None:
     assert (row["crossed"], row["fell_before_crossing"], row["timeout"], row["fell_after_crossing"]) == \
         ("2", "1", "1", "1")
     assert row["survival_pct"] == "50.0"
+    assert (row["survival_ci95_lo_pct"], row["survival_ci95_hi_pct"]) == ("15.0", "85.0")  # Wilson, 2 of 4
     line = rb.terrain_table(res).splitlines()[2].split()
-    assert line[1:7] == ["2/4", "1", "1", "50", "90", "1"]
+    assert line[1:8] == ["2/4", "1", "1", "50", "90", "1", "15–85"]
+
+
+def test_wilson_interval_known_values() -> None:
+    """Wilson 95 % intervals for 20 trials (the paper's Table 1A sample size)."""
+    lo, hi = rb.wilson_interval(np.array([0, 16, 20]), 20)
+    np.testing.assert_allclose(lo, [0.0, 58.40, 83.89], atol=0.01)
+    np.testing.assert_allclose(hi, [16.11, 91.93, 100.0], atol=0.01)
 
 
 # --- one compile each --------------------------------------------------------------------------------------
