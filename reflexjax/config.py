@@ -43,12 +43,13 @@ class BodyCfg:
     iterations: int = 4
     ls_iterations: int = 8
     contact_timeconst: float = 0.015
+    contact_dampratio: float = 1.0  # [R] > 1: overdamped ground (a point pushed into a higher patch is not thrown)
     friction: float = 0.9
 
     def settings(self) -> SolverSettings:
         return SolverSettings(timestep=self.timestep, solver=self.solver, iterations=self.iterations,
                               ls_iterations=self.ls_iterations, contact_timeconst=self.contact_timeconst,
-                              friction=self.friction)
+                              contact_dampratio=self.contact_dampratio, friction=self.friction)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -252,6 +253,8 @@ def validate(cfg: Config, base_dir: Path | None = None) -> None:
         bad("body", "iterations", "and ls_iterations must be >= 1")
     if not b.contact_timeconst > 2 * b.timestep:
         bad("body", "contact_timeconst", f"must exceed 2 x timestep ({2 * b.timestep:g} s)")
+    if not 0.1 <= b.contact_dampratio <= 20:
+        bad("body", "contact_dampratio", f"must be in [0.1, 20], got {b.contact_dampratio}")
     if not 0 < b.friction <= 3:
         bad("body", "friction", f"must be in (0, 3], got {b.friction}")
     if c.m4_wiring not in ("paper", "sg_code"):

@@ -220,3 +220,35 @@ def test_constant_stimulation_one_second_no_nan(body3d):
         assert np.all(np.isfinite(np.asarray(x)))
     np.testing.assert_allclose(np.asarray(A)[:, 0, 0], [0.01, 0.3, 1.0], rtol=1e-3)  # A → u after 1 s
     assert np.all(np.asarray(z) > -0.5)  # nothing tunnels through the floor
+
+
+_STEP_XML = """<mujoco><option integrator="Euler" cone="pyramidal"><flag eulerdamp="disable"/></option>
+<worldbody><body name="ground" mocap="true"><geom type="box" size="1 1 0.5" pos="0 0 -0.5" contype="0"
+conaffinity="1"/></body><body pos="0 0 0.01"><joint type="slide" axis="0 0 1"/>
+<geom type="sphere" size="0.01" mass="10" contype="1" conaffinity="0"/></body></worldbody></mujoco>"""
+
+
+@pytest.mark.parametrize("dampratio", [1.0, 5.0])
+def test_step_up_launch_depends_on_contact_damping(dampratio):
+    """A foot sphere (10 kg share) at rest whose ground jumps up 4 cm (a point-contact patch edge): the
+    critically damped contact (dampratio 1) throws it out at about 1 m/s into a flight above the new surface;
+    dampratio 5 pushes it out at a few cm/s, as the paper's rate-limited spring (v_max 0.03 m/s, spec §1.3)."""
+    from reflexjax.body import SolverSettings, load_mj_model
+
+    m = load_mj_model(settings=SolverSettings(timestep=0.0025, contact_dampratio=dampratio), xml=_STEP_XML)
+    assert m.geom_solref[1, 1] == dampratio
+    d = mujoco.MjData(m)
+    for _ in range(800):  # 2 s: settle on the ground
+        mujoco.mj_step(m, d)
+    rest = float(d.qpos[0])
+    assert -0.005 < rest < 0.0
+    d.mocap_pos[0, 2] = 0.04
+    z, v = [], []
+    for _ in range(40):  # 0.1 s
+        mujoco.mj_step(m, d)
+        z.append(float(d.qpos[0]))
+        v.append(float(d.qvel[0]))
+    if dampratio == 1.0:
+        assert max(v) > 0.7 and max(z) > 0.04 + 0.01  # launched: 1 cm and more above the surface
+    else:
+        assert max(v) < 0.1 and max(z) < 0.04  # still rising out of the patch, never airborne

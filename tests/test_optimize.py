@@ -308,3 +308,9 @@ def test_min_distance_rejects_negative(tmp_path):
     cfg = _write(tmp_path, "bad.toml", "[evaluation]\nmin_distance = -1.0\n")
     r = call_cli("optimize", cfg, "--out", str(tmp_path / "o"))
     assert r.returncode == 2 and "min_distance" in r.stderr and "Traceback" not in r.stderr, r.stderr
+
+
+def test_contact_dampratio_rejects_out_of_range(tmp_path):
+    cfg = _write(tmp_path, "bad.toml", "[body]\ncontact_dampratio = 0.0\n")
+    r = call_cli("optimize", cfg, "--out", str(tmp_path / "o"))
+    assert r.returncode == 2 and "contact_dampratio" in r.stderr and "Traceback" not in r.stderr, r.stderr
