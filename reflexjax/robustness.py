@@ -184,6 +184,11 @@ class TerrainResult:
     def survival_pct(self) -> np.ndarray:
         return 100.0 * self.crossed.mean(axis=1)
 
+    @property
+    def survival_ci95(self) -> tuple[np.ndarray, np.ndarray]:
+        """95 % Wilson interval (%) of each height's survival share (:func:`wilson_interval`)."""
+        return wilson_interval(self.crossed.sum(axis=1), self.crossed.shape[1])
+
 
 def wilson_interval(k: np.ndarray, n: int, z: float = 1.959964) -> tuple[np.ndarray, np.ndarray]:
     """Wilson score interval (default 95 %) of a share ``k / n`` of binomial trials, in %.
@@ -265,7 +270,7 @@ def write_terrain(res: TerrainResult, out: str | Path, meta: dict[str, Any] | No
         w = csv.writer(fh)
         w.writerow(["height_cm", "trials", "crossed", "fell_before_crossing", "timeout", "fell_after_crossing",
                     "survival_pct", "paper_pct", "mean_x_reached_m", "survival_ci95_lo_pct", "survival_ci95_hi_pct"])
-        lo, hi = wilson_interval(res.crossed.sum(axis=1), res.crossed.shape[1])
+        lo, hi = res.survival_ci95
         for i, h in enumerate(res.heights_cm):
             c, f = res.crossed[i], res.fell[i]
             paper = PAPER_TERRAIN.get(float(h))
@@ -296,7 +301,7 @@ def _terrain_png(res: TerrainResult, path: Path) -> None:
     import matplotlib.pyplot as plt
 
     fig, ax = plt.subplots(figsize=(5.5, 3.8))
-    lo, hi = wilson_interval(res.crossed.sum(axis=1), res.crossed.shape[1])
+    lo, hi = res.survival_ci95
     ax.fill_between(res.heights_cm, lo, hi, color="C0", alpha=0.15, lw=0, label="95 % interval (Wilson)")
     ax.plot(res.heights_cm, res.survival_pct, "o-", color="C0", label=f"reflexjax ({res.crossed.shape[1]} trials)")
     ph = sorted(PAPER_TERRAIN)
@@ -319,7 +324,7 @@ def terrain_table(res: TerrainResult) -> str:
              f"{res.x_cross:g} m within {res.duration:.1f} s)",
              f"{'max step (cm)':>14} {'crossed':>8} {'fell':>5} {'timeout':>8} {'ours %':>7} {'paper %':>8} "
              f"{'fell later':>10} {'95 % interval':>14}"]
-    lo, hi = wilson_interval(res.crossed.sum(axis=1), res.crossed.shape[1])
+    lo, hi = res.survival_ci95
     for i, h in enumerate(res.heights_cm):
         c, f = res.crossed[i], res.fell[i]
         lines.append(f"{'±' + format(h, 'g'):>14} {int(c.sum()):>4}/{c.size:<3} {int((f & ~c).sum()):>5} "
