@@ -18,6 +18,7 @@ import jax.numpy as jnp
 import mujoco
 import numpy as np
 
+from reflexjax import ground as gr
 from reflexjax.errors import UserError
 
 G = 9.81
@@ -56,6 +57,11 @@ class SolverSettings:
     contact_timeconst: float = 0.015
     contact_dampratio: float = 1.0
     friction: float = 0.9
+    contact: str = "mujoco"  # "mujoco" (soft contact constraints) or "paper" (spec §1.3 forces, reflexjax.ground)
+    ground: gr.GroundParams = gr.GroundParams()  # constants of the paper ground
+
+
+CONTACT_KINDS = ("mujoco", "paper")
 
 
 @dataclasses.dataclass(frozen=True, eq=False)
@@ -83,10 +89,16 @@ class Body:
     # tile boxes: (2, 3) for tile contact "box", (2, 4) for "point" (one per foot sphere)
     tile_ids: np.ndarray = dataclasses.field(default_factory=lambda: np.zeros((0, 3), np.int32))
     obstacle_ids: np.ndarray = dataclasses.field(default_factory=lambda: np.zeros(0, np.int32))  # box geoms
+    points: gr.PointSet | None = None  # the paper ground's contact points (contact = "paper")
 
     @property
     def planar(self) -> bool:
         return self.variant == "2d"
+
+    @property
+    def contact(self) -> str:
+        """Ground contact: "mujoco" (MuJoCo contact constraints) or "paper" (explicit forces, spec §1.3)."""
+        return self.settings.contact
 
     @property
     def mass(self) -> float:
@@ -114,10 +126,15 @@ def load_mj_model(variant: str = "3d", settings: SolverSettings | None = None,
         model.opt.integrator = getattr(mujoco.mjtIntegrator, f"mjINT_{settings.integrator.upper()}")
     except AttributeError as e:
         raise UserError(f"unknown solver or integrator in solver settings: {e}") from None
+    if settings.contact not in CONTACT_KINDS:
+        raise UserError(f"body contact must be one of {CONTACT_KINDS}, got {settings.contact!r}")
     for gid in range(model.ngeom):
         if model.geom_contype[gid] or model.geom_conaffinity[gid]:
             model.geom_solref[gid] = (settings.contact_timeconst, settings.contact_dampratio)
             model.geom_friction[gid, 0] = settings.friction
+    if settings.contact == "paper":  # no collision, no constraint solver: the ground is reflexjax.ground's forces
+        model.opt.disableflags |= int(mujoco.mjtDisableBit.mjDSBL_CONTACT) | int(mujoco.mjtDisableBit.mjDSBL_CONSTRAINT)
+        model.opt.disableflags |= int(mujoco.mjtDisableBit.mjDSBL_EULERDAMP)  # mjx.euler then takes d.qacc as given
     return model
 
 
@@ -144,6 +161,8 @@ def load_body(variant: str = "3d", settings: SolverSettings | None = None,
     from reflexjax import terrain as tr
 
     settings = settings or SolverSettings()
+    paper = settings.contact == "paper"
+    tiles = tiles and not paper  # the paper ground reads the tiles as a height function (no tile geoms)
     if tiles or n_obstacles:
         if xml is None:
             xml = (mjcf_dir() / ("human3d.xml" if variant == "3d" else "human2d.xml")).read_text()
@@ -184,6 +203,9 @@ def load_body(variant: str = "3d", settings: SolverSettings | None = None,
         for leg in range(2):
             for k in range(4):
                 model.geom_contype[contact[leg, k]] = 1 | tr.point_bit(leg, k)
+    if paper:  # no geom collides: every MJX contact slot would be wasted work
+        model.geom_contype[:] = 0
+        model.geom_conaffinity[:] = 0
     foot_bodies = {bid(f"foot_{s}") for s in LEGS}
     floor = np.array([g for g in range(model.ngeom)
                       if model.geom_conaffinity[g] and model.geom_bodyid[g] not in foot_bodies], dtype=np.int32)
@@ -194,6 +216,7 @@ def load_body(variant: str = "3d", settings: SolverSettings | None = None,
     for leg in range(2):
         contact_leg[np.isin(geoms, contact[leg]).any(axis=1)] = leg
     thighs = [bid(f"thigh_{s}") for s in LEGS]
+    points = _point_set(model, contact, [bid(f"foot_{s}") for s in LEGS]) if paper else None
     leg_mass = float(sum(model.body_mass[b] for b in range(model.nbody) if model.body_rootid[b] and
                          _is_descendant(model, b, thighs[0])))
     return Body(
@@ -204,7 +227,20 @@ def load_body(variant: str = "3d", settings: SolverSettings | None = None,
         tile_ids=(np.array([[gid(f"tile_{s}{k}") for k in range(4 if point else 3)] for s in LEGS],
                            dtype=np.int32) if tiles else np.zeros((0, 3), np.int32)),
         obstacle_ids=np.array([gid(f"obstacle_{k}") for k in range(n_obstacles)], dtype=np.int32),
+        points=points,
     )
+
+
+def _point_set(model: mujoco.MjModel, spheres: np.ndarray, feet: list[int]) -> gr.PointSet:
+    """The paper ground's points: the sphere bottoms of spec §1.3 (on the sole, 8 cm below the ankle)."""
+    local = model.geom_pos[spheres].copy()
+    local[..., 2] -= model.geom_size[spheres, 0]
+    mask = np.zeros((2, model.nv), bool)
+    for leg, f in enumerate(feet):
+        for j in range(model.nv):
+            mask[leg, j] = _is_descendant(model, f, int(model.dof_bodyid[j])) or model.dof_bodyid[j] == 0
+    return gr.PointSet(local=local.astype(np.float32), foot_ids=np.asarray(feet, np.int32), dof_mask=mask,
+                       root_id=int(model.body_rootid[feet[0]]))
 
 
 def _is_descendant(model: mujoco.MjModel, b: int, root: int) -> bool:
@@ -248,6 +284,29 @@ def soft_limit_torque(phi: jax.Array, dphi: jax.Array) -> jax.Array:
     tau_hi = jnp.where(d_hi > 0, -K_STOP * d_hi * f_hi, 0.0)
     tau_lo = jnp.where(d_lo < 0, -K_STOP * d_lo * f_lo, 0.0)
     return tau_hi + tau_lo
+
+
+def soft_limit_terms(body: Body, phi: jax.Array, dphi: jax.Array, dt: float) -> gr.JointTerms:
+    """The soft joint limits of :func:`soft_limit_torque` as one-sided implicit terms per dof
+    (``ground.JointTerms``): τ = −k Δ − (k |Δ| / ω_max + k dt) q̇⁺, active where a limit is passed, and
+    only pushing back (the law's factor (1 ± φ̇/ω_max) > 0 becomes the sign condition on τ)."""
+    lo = jnp.asarray(np.nan_to_num(LIMIT_LO, nan=-1e9), phi.dtype)
+    hi = jnp.asarray(np.nan_to_num(LIMIT_HI, nan=1e9), phi.dtype)
+    d_hi = phi - hi
+    d_lo = phi - lo
+    over, under = d_hi > 0, d_lo < 0
+    delta = jnp.where(over, d_hi, jnp.where(under, d_lo, 0.0))
+    tau = -K_STOP * delta
+    c = K_STOP * jnp.abs(delta) / W_MAX + K_STOP * dt
+    sign = jnp.where(over, -1.0, jnp.where(under, 1.0, 0.0))
+    nv = body.mj_model.nv
+    da = body.dadr.reshape(-1)
+    keep = np.where(da >= 0)[0]
+
+    def scatter(x: jax.Array) -> jax.Array:
+        return jnp.zeros(nv, x.dtype).at[da[keep]].set(x.reshape(-1)[keep])
+
+    return gr.JointTerms(tau=scatter(tau), c=scatter(jnp.where(over | under, c, 0.0)), sign=scatter(sign))
 
 
 # ---------------------------------------------------------------------------------------------

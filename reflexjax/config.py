@@ -16,8 +16,9 @@ from pathlib import Path
 from typing import Any
 
 from reflexjax import delay as dl
-from reflexjax.body import InitialCondition, SolverSettings
+from reflexjax.body import CONTACT_KINDS, InitialCondition, SolverSettings
 from reflexjax.errors import UserError
+from reflexjax.ground import GroundParams
 from reflexjax.terrain import TerrainCfg
 
 STRATEGIES = ("cma_es", "sep_cma_es", "open_es")
@@ -45,11 +46,26 @@ class BodyCfg:
     contact_timeconst: float = 0.015
     contact_dampratio: float = 1.0  # [R] > 1: overdamped ground (a point pushed into a higher patch is not thrown)
     friction: float = 0.9
+    contact: str = "mujoco"  # "mujoco" (MuJoCo soft contact) or "paper" (spec §1.3 point forces, no solver)
+    # the paper ground's constants (spec §1.3; contact = "paper")
+    ground_k_n: float = GroundParams.k_n  # N/m per point, normal stiffness
+    ground_v_n_max: float = GroundParams.v_n_max  # m/s, normal relaxation speed
+    ground_k_t: float = GroundParams.k_t  # N/m per point, stiction stiffness
+    ground_v_t_max: float = GroundParams.v_t_max  # m/s, stiction relaxation speed
+    ground_mu_stick: float = GroundParams.mu_stick
+    ground_mu_slide: float = GroundParams.mu_slide
+    ground_v_limit: float = GroundParams.v_limit  # m/s, sliding → stiction below this speed
+
+    def ground(self) -> GroundParams:
+        return GroundParams(k_n=self.ground_k_n, v_n_max=self.ground_v_n_max, k_t=self.ground_k_t,
+                            v_t_max=self.ground_v_t_max, mu_stick=self.ground_mu_stick,
+                            mu_slide=self.ground_mu_slide, v_limit=self.ground_v_limit)
 
     def settings(self) -> SolverSettings:
         return SolverSettings(timestep=self.timestep, solver=self.solver, iterations=self.iterations,
                               ls_iterations=self.ls_iterations, contact_timeconst=self.contact_timeconst,
-                              contact_dampratio=self.contact_dampratio, friction=self.friction)
+                              contact_dampratio=self.contact_dampratio, friction=self.friction,
+                              contact=self.contact, ground=self.ground())
 
 
 @dataclasses.dataclass(frozen=True)
@@ -253,6 +269,9 @@ def validate(cfg: Config, base_dir: Path | None = None) -> None:
         bad("body", "iterations", "and ls_iterations must be >= 1")
     if not b.contact_timeconst > 2 * b.timestep:
         bad("body", "contact_timeconst", f"must exceed 2 x timestep ({2 * b.timestep:g} s)")
+    if b.contact not in CONTACT_KINDS:
+        bad("body", "contact", f"must be one of {CONTACT_KINDS}, got {b.contact!r}")
+    b.ground().validate(f"{cfg.source}: [body]")
     if not 0.1 <= b.contact_dampratio <= 20:
         bad("body", "contact_dampratio", f"must be in [0.1, 20], got {b.contact_dampratio}")
     if not 0 < b.friction <= 3:

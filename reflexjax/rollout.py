@@ -19,13 +19,21 @@ from flax import struct
 from mujoco import mjx
 
 from reflexjax import delay as dl
+from reflexjax import ground as gr
 from reflexjax import muscle as mus
 from reflexjax import params as prm
 from reflexjax import scenario as scn_mod
 from reflexjax import spinal as sp
 from reflexjax import supraspinal as ss
 from reflexjax import terrain as tr
-from reflexjax.body import Body, InitialCondition, generalized_force, initial_qpos_qvel, soft_limit_torque
+from reflexjax.body import (
+    Body,
+    InitialCondition,
+    generalized_force,
+    initial_qpos_qvel,
+    soft_limit_terms,
+    soft_limit_torque,
+)
 from reflexjax.metabolic import MODELS as METABOLIC_MODELS
 from reflexjax.sensors import Sensors, filter_load, read_sensors
 
@@ -91,6 +99,7 @@ class RolloutState:
     aff: dl.DelayLine
     eff: dl.DelayLine
     load_f: jax.Array  # (2,) filtered leg load
+    ground: gr.GroundState  # the paper ground's contact state (unused with MuJoCo contact)
     t: jax.Array  # int32 step counter
     metrics: Metrics
 
@@ -205,13 +214,14 @@ class Rollout:
         self.metabolic = METABOLIC_MODELS[cfg.metabolic]
         self.mass = body.mass
         self.terrain = terrain or tr.TerrainCfg()
+        self.paper = body.contact == "paper"  # the ground is reflexjax.ground's forces on a height function
         self.has_tiles = len(body.tile_ids) > 0
         self.point_contact = self.has_tiles and body.tile_ids.shape[1] == 4  # terrain contact = "point"
         self.n_obstacles = len(body.obstacle_ids)
-        if self.terrain.uses_tiles and not self.has_tiles:
+        if self.terrain.uses_tiles and not (self.has_tiles or self.paper):
             raise ValueError("stairs and rough ground need a body with terrain tiles (load_body(..., tiles=True))")
-        self.n_tiles = n_tiles if self.has_tiles else 1
-        if self.has_tiles:
+        self.n_tiles = n_tiles if (self.has_tiles or self.paper) else 1
+        if self.has_tiles or (self.paper and (self.terrain.uses_tiles or n_tiles > 1)):
             self.n_tiles = max(self.n_tiles, self.terrain.n_tiles(), 2)
 
     def scenario(self, terrain: tr.TerrainCfg | None = None, v0_offset: float = 0.0, seed: int | None = None,
@@ -228,7 +238,8 @@ class Rollout:
         d = mjx.make_data(m)
         d = d.replace(qpos=self.qpos0 if qpos0 is None else qpos0, qvel=self.qvel0 if qvel0 is None else qvel0)
         d = mjx.forward(m, d)
-        s = read_sensors(self.body, d, self.cfg.hip_load)
+        ground = self._observe_ground(d)
+        s = read_sensors(self.body, d, self.cfg.hip_load, ground)
         mstate = mus.init_state(s.phi)
         A0 = mstate.A
         lmtu_sig = jnp.stack([mstate.lce / jnp.asarray(mus.L_OPT, A0.dtype), jnp.zeros_like(A0), jnp.zeros_like(A0)])
@@ -249,9 +260,16 @@ class Rollout:
         return RolloutState(
             data=d, muscle=mstate, mus_sig=lmtu_sig, spinal=sp.init_spinal_state(),
             aff=dl.delay_init(self.aff_delays, jnp.asarray(self.aff_init)),
-            eff=dl.delay_init(self.eff_delays, eff_init), load_f=jnp.zeros(2), t=jnp.array(0, jnp.int32),
-            metrics=met,
+            eff=dl.delay_init(self.eff_delays, eff_init), load_f=jnp.zeros(2), ground=ground,
+            t=jnp.array(0, jnp.int32), metrics=met,
         )
+
+    def _observe_ground(self, d: mjx.Data) -> gr.GroundState:
+        """The paper ground's state of the initial pose (every terrain is flat ground at the start)."""
+        if not self.paper:
+            return gr.init_state()
+        flat = (jnp.full((1,), -tr.FAR_EDGE), jnp.zeros(1), jnp.zeros((0, 3)), jnp.zeros((0, 3)))
+        return gr.observe(self.body.settings.ground, self.body.points, d, flat)
 
     # -- one step --------------------------------------------------------------------------------------
     def step(self, st: RolloutState, ctrl: prm.Control, scn: scn_mod.Scenario | None = None,
@@ -280,12 +298,12 @@ class Rollout:
         if self.n_obstacles:
             ids = jnp.asarray(body.obstacle_ids)
             gpos, gsize = gpos.at[ids].set(scn.obs_pos), gsize.at[ids].set(scn.obs_size)
-        if self.has_tiles or self.n_obstacles:
+        if (self.has_tiles or self.n_obstacles) and not self.paper:
             model = model.replace(geom_pos=gpos, geom_size=gsize)
         stim_on = (time_now >= scn.stim_t0) & (time_now < scn.stim_t1)
         pulse = jax.tree.map(lambda a: jnp.where(stim_on, a, jnp.zeros_like(a)), scn.stim)
         offset = pulse if offset is None else jax.tree.map(jnp.add, offset, pulse)
-        s = read_sensors(body, st.data, cfg.hip_load)
+        s = read_sensors(body, st.data, cfg.hip_load, st.ground)
         load_f = filter_load(st.load_f, s.load, dt)
         alpha_s, alpha_f = ss.leg_angles(s.phi)
         tgt_s, tgt_f = ss.targets(ctrl, ss.FootState(ds=s.ds, vs=s.vs, df=s.df, vf=s.vf, theta=s.theta,
@@ -313,15 +331,17 @@ class Rollout:
         eff_line, stim_d = dl.delay_step(st.eff, stim_now.reshape(22))
         stim_d = stim_d.reshape(2, 11)
         mstate, mout = mus.step(st.muscle, stim_d, s.phi, s.dphi, dt, cfg.muscle_substeps, cfg.muscle_unroll)
-        tau = mout.torque + soft_limit_torque(s.phi, s.dphi)
+        # the paper ground integrates the soft joint limits implicitly with the contact forces (_physics)
+        tau = mout.torque if self.paper else mout.torque + soft_limit_torque(s.phi, s.dphi)
         push_on = (time_now >= scn.push_t0) & (time_now < scn.push_t1)
         # the push acts at the pelvis (trunk frame origin, hip height); MuJoCo applies xfrc at the body CoM,
         # so add the moment (pelvis − CoM) × F
         f_push = jnp.where(push_on, scn.push_force, 0.0)
         lever = st.data.xpos[body.trunk_id] - st.data.xipos[body.trunk_id]
-        xfrc = st.data.xfrc_applied.at[body.trunk_id].set(jnp.concatenate([f_push, jnp.cross(lever, f_push)]))
+        xfrc = jnp.zeros_like(st.data.xfrc_applied).at[body.trunk_id].set(
+            jnp.concatenate([f_push, jnp.cross(lever, f_push)]))
         d = st.data.replace(qfrc_applied=generalized_force(body, tau), xfrc_applied=xfrc)
-        d = mjx.step(model, d)
+        d, ground = self._physics(model, d, st.ground, scn, s)
         mus_sig = jnp.stack([mout.lce_norm, mout.vce_norm, mout.F_norm])
         power = jnp.sum(self.metabolic(mout, stim_d))
         power = jnp.where(jnp.isfinite(power), power, 0.0)
@@ -342,7 +362,7 @@ class Rollout:
         met = met.replace(alive=alive_next, diverged=st.metrics.diverged | (st.metrics.alive & ~ok),
                           fall_step=jnp.where(st.metrics.alive & ~alive_next, st.t, st.metrics.fall_step))
         new = RolloutState(data=d, muscle=mstate, mus_sig=mus_sig, spinal=spinal, aff=aff_line, eff=eff_line,
-                           load_f=load_f, t=st.t + 1, metrics=met)
+                           load_f=load_f, ground=ground, t=st.t + 1, metrics=met)
         # a fallen or diverged world keeps its last good state (never poisons anything)
         keep_new = alive_next
         frozen = jax.tree.map(lambda a, b: jnp.where(keep_new, a, b), new, st)
@@ -350,6 +370,24 @@ class Rollout:
             lambda a, b: jnp.where(st.metrics.alive, a, b), met, st.metrics))
         rec = (s, mout, out, stim_d)
         return frozen, rec
+
+    def _physics(self, model: mjx.Model, d: mjx.Data, ground: gr.GroundState, scn: scn_mod.Scenario,
+                 s: Sensors) -> tuple[mjx.Data, gr.GroundState]:
+        """Advance the body by one step: ``mjx.step`` (MuJoCo contact), or for the paper ground
+        ``mjx.forward`` (no collision, no solver) → ground forces and soft joint limits, implicit in
+        velocity (reflexjax.ground) → ``mjx.euler``."""
+        if not self.paper:
+            return mjx.step(model, d), ground
+        body = self.body
+        d = mjx.forward(model, d)
+        terrain = (scn.tile_x, scn.tile_h, scn.obs_pos, scn.obs_size)
+        limits = soft_limit_terms(body, s.phi, s.dphi, self.dt)
+        qacc, ground, wrench = gr.contact_step(body.settings.ground, body.points, model, d, ground, terrain, limits)
+        # the feet's ground wrenches go into xfrc_applied only after the dynamics (rne_postconstraint reads
+        # them for the hip-load sensor; the next step rebuilds xfrc_applied from zero)
+        xfrc = d.xfrc_applied.at[jnp.asarray(body.points.foot_ids)].add(wrench)
+        d = mjx.euler(model, d.replace(qacc=qacc, xfrc_applied=xfrc))
+        return d, ground
 
     def _metrics(self, m: Metrics, s: Sensors, power: jax.Array, t: jax.Array) -> Metrics:
         """Energy, distance and touch-down bookkeeping for one step (spec §7.1, §7.2)."""

@@ -13,6 +13,7 @@ from mujoco import mjx
 from mujoco.mjx._src import support
 
 from reflexjax.body import MASS_HAT, Body, G, joint_angles
+from reflexjax.ground import GroundState
 
 LOAD_FILTER_TAU = 0.02  # s, leg-load low-pass filter 1/(0.02 s + 1) (spec §1.4)
 
@@ -62,17 +63,23 @@ def contact_forces(body: Body, d: mjx.Data) -> jax.Array:
                       for i in range(ncon)])
 
 
-def read_sensors(body: Body, d: mjx.Data, with_hip_load: bool = True) -> Sensors:
-    """All body-level quantities of spec §1.4 for one world (after ``mjx.step``)."""
+def read_sensors(body: Body, d: mjx.Data, with_hip_load: bool = True, ground: GroundState | None = None) -> Sensors:
+    """All body-level quantities of spec §1.4 for one world (after ``mjx.step``). With the paper ground
+    (``body.contact == "paper"``) the stance flags and GRF come from its state ``ground``."""
     m = body.mjx_model
     phi, dphi = joint_angles(body, d.qpos, d.qvel)
     # --- contacts and GRF per leg
-    fc = contact_forces(body, d)  # (ncon, 3)
-    leg = jnp.asarray(body.contact_leg)
-    onehot = (leg[:, None] == jnp.arange(2)[None, :]).astype(fc.dtype)  # (ncon, 2)
-    touching = (d._impl.contact.dist < 0.0).astype(fc.dtype)
-    contact = (jnp.einsum("c,cl->l", touching, onehot) > 0).astype(fc.dtype)
-    grf = jnp.einsum("ck,cl->lk", fc, onehot)
+    if body.contact == "paper":
+        if ground is None:
+            raise ValueError("the paper ground's sensors need its GroundState")
+        contact, grf = ground.contact, ground.grf
+    else:
+        fc = contact_forces(body, d)  # (ncon, 3)
+        leg = jnp.asarray(body.contact_leg)
+        onehot = (leg[:, None] == jnp.arange(2)[None, :]).astype(fc.dtype)  # (ncon, 2)
+        touching = (d._impl.contact.dist < 0.0).astype(fc.dtype)
+        contact = (jnp.einsum("c,cl->l", touching, onehot) > 0).astype(fc.dtype)
+        grf = jnp.einsum("ck,cl->lk", fc, onehot)
     # --- leg load: compressive hip reaction along the thigh (spec §1.4 [R])
     R_thigh = d.xmat[body.thigh_ids]  # (2, 3, 3)
     z_thigh = R_thigh[:, :, 2]
