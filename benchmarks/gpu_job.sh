@@ -25,6 +25,9 @@
 #   robust                 issue 7's four commands (robustness terrain, push, analyse modules, stim) for each
 #                          PARAMS:NAME in $ROBUST (default the shipped gait), into $OUT/robust.tgz (NAME/...)
 #   robust_par             the same with the four commands of each gait side by side (shorter device time)
+#   paper                  benchmarks/bench_contact.py (paper ground vs MuJoCo contact at batches 16, 256, 4096; at most
+#                          BENCH_LIMIT s), then the paper-ground gait (optimize experiments/walk_1p2_paper.toml,
+#                          resumes from runs/walk_1p2_paper) until the limit; tar xzf walk_1p2_paper.tgz at the repo root
 # Results are tarred into $OUT (the device returns files at most two folders deep).
 source benchmarks/gpu_setup.sh || exit 1
 # (not --xla_gpu_deterministic_ops: its cost on MJX scatters was not measured; GPU resume is then not bitwise)
@@ -109,6 +112,16 @@ robust_par() {  # robust with each gait's four commands side by side: their comp
   done
   tar czf $OUT/robust.tgz -C $OUT robust && rm -f $OUT/robust_*.tgz
 }
+paper() {
+  timeout ${BENCH_LIMIT:-240} python benchmarks/bench_contact.py --batches ${BATCHES:-16,256,4096} --steps 400 --repeats 3 \
+    --out $OUT/contact_bench.json > $OUT/contact_bench.md 2> $OUT/contact_bench.err
+  cat $OUT/contact_bench.md
+  r=runs/walk_1p2_paper; resume=""; [ -d $r/checkpoints ] && resume="--resume"
+  timeout -s TERM -k 40 $((limit - SECONDS)) python -m reflexjax.cli optimize experiments/walk_1p2_paper.toml --out $r \
+    $resume > $OUT/paper_opt.json 2> $OUT/paper_opt.err
+  echo "optimize rc=$?"; grep -v warp $OUT/paper_opt.err | tail -3
+  tar czf $OUT/walk_1p2_paper.tgz runs/walk_1p2_paper
+}
 case $job in
   flat|terrain|all|ramp|m6) sweep $job ;;
   all+bench) sweep all; bench ;;
@@ -120,6 +133,7 @@ case $job in
   rough) rough ;;
   robust) robust ;;
   robust_par) robust_par ;;
+  paper) paper ;;
   split+rough) split; limit=$((limit - SECONDS)); rough ;;
 esac
 nvidia-smi --query-gpu=name --format=csv,noheader
