@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import sys
 from pathlib import Path
 
@@ -56,8 +57,11 @@ def _cmd_params(a: argparse.Namespace) -> int:
         raw = prm.default_raw() if a.file is None else prm.load_json(a.file)
         print(prm.format_table(raw, as_json=a.json))
         return 0
-    raw = prm.load_json(a.file)
-    print(f"{a.file}: ok ({prm.N_PARAMS} parameters{', separate left/right sets' if raw.ndim == 2 else ''})")
+    cfg = _cfg_for_params(None, a.file)  # the file, then its meta.config as `evaluate` reads them
+    raw = prm.load_for(a.file, cfg.schedule.active)
+    what = (f"a schedule of {len(raw)} sets" if cfg.schedule.active else
+            f"{prm.N_PARAMS} parameters{', separate left/right sets' if raw.ndim == 2 else ''}")
+    print(f"{a.file}: ok ({what})")
     return 0
 
 
@@ -69,8 +73,10 @@ def _load_cfg(path: str | None):
 
 def _cfg_for_params(config: str | None, params: str):
     """``--config`` if given, else the config recorded in the parameter file, else the default."""
+    from reflexjax import params as prm
     from reflexjax.config import Config, config_from_params_meta
 
+    prm.read_document(params)  # unreadable, invalid or duplicate-key JSON: one line before anything else
     if config is not None:
         return _load_cfg(config)
     return config_from_params_meta(params) or Config()
@@ -94,10 +100,28 @@ def _distributed(a: argparse.Namespace) -> None:
                                process_id=a.process_id)
 
 
-def _cmd_optimize(a: argparse.Namespace) -> int:
-    from reflexjax.config import override
-    from reflexjax.optimize import Optimizer
+def _interrupted(res: dict, where: str) -> None:
+    """The closing line of an optimisation that a signal stopped."""
+    sig = res.get("signal") or res.get("stopped_by")
+    if sig is None:
+        return
+    at = f" at generation {res['interrupted_at']}" if "interrupted_at" in res else ""
+    pend = "; the final selection is pending" if res.get("final_selection") == "pending" else ""
+    print(f"reflexjax: stopped by {sig}{at}, checkpointed{pend}; continue with: {where} --resume", file=sys.stderr)
 
+
+def _command_line() -> str:
+    import shlex
+
+    return "reflexjax " + " ".join(shlex.quote(x) for x in sys.argv[1:] if x not in ("--resume", "--overwrite"))
+
+
+def _cmd_optimize(a: argparse.Namespace) -> int:
+    from reflexjax import runfolder as rf
+    from reflexjax.config import override
+    from reflexjax.optimize import Optimizer, output_dir
+
+    _exclusive(a)
     _distributed(a)
     cfg = _load_cfg(a.config)
     if a.generations is not None:
@@ -105,15 +129,28 @@ def _cmd_optimize(a: argparse.Namespace) -> int:
     if a.devices is not None:
         cfg = override(cfg, "run", devices=a.devices)
     out = Path(a.out) if a.out else Path("runs") / cfg.run.name
-    opt = Optimizer(cfg, out)
-    res = opt.run(resume=a.resume, finish=not a.no_finish)
+    lk = rf.claim(output_dir(out), resume=a.resume, overwrite=a.overwrite)  # before anything is built
+    try:
+        opt = Optimizer(cfg, out)
+        res = opt.run(resume=a.resume, finish=not a.no_finish)
+    finally:
+        lk.release()
     print(json.dumps(res, indent=2))
+    _interrupted(res, _command_line())
     return 130 if "signal" in res else 0  # stopped by SIGINT / SIGTERM, checkpointed
+
+
+def _exclusive(a: argparse.Namespace) -> None:
+    if a.resume and a.overwrite:
+        from reflexjax.errors import UserError
+
+        raise UserError("--resume and --overwrite exclude each other (continue the run, or move it aside)")
 
 
 def _cmd_sweep(a: argparse.Namespace) -> int:
     from reflexjax.sweep import Sweep, load_sweep
 
+    _exclusive(a)
     _distributed(a)
     runs, out = load_sweep(a.sweep)
     if a.devices is not None:
@@ -125,6 +162,10 @@ def _cmd_sweep(a: argparse.Namespace) -> int:
     if a.generations is not None:
         import dataclasses
 
+        if not 1 <= a.generations <= 10**7:
+            from reflexjax.errors import UserError
+
+            raise UserError(f"--generations must be in [1, 10^7], got {a.generations}")
         runs = [dataclasses.replace(r, generations=a.generations) for r in runs]
     if a.only:
         keep = set(a.only.split(","))
@@ -134,9 +175,20 @@ def _cmd_sweep(a: argparse.Namespace) -> int:
 
             raise UserError(f"{a.sweep}: --only names unknown runs {sorted(unknown)}")
         runs = [r for r in runs if r.name in keep]
-    res = Sweep(runs, Path(a.out) if a.out else out).run(resume=a.resume, finish=not a.no_finish,
-                                                         time_limit=a.time_limit)
+    if a.time_limit is not None and not (math.isfinite(a.time_limit) and a.time_limit > 0):
+        from reflexjax.errors import UserError
+
+        raise UserError(f"--time-limit must be a positive number of seconds, got {a.time_limit}")
+    from reflexjax.sweep import claim_folders
+
+    out = Path(a.out) if a.out else out
+    lk = claim_folders(runs, out, resume=a.resume, overwrite=a.overwrite)  # before anything is built
+    try:
+        res = Sweep(runs, out).run(resume=a.resume, finish=not a.no_finish, time_limit=a.time_limit)
+    finally:
+        lk.release()
     print(json.dumps(res, indent=2))
+    _interrupted(res, _command_line())
     return 130 if "stopped_by" in res else 0  # stopped by SIGINT / SIGTERM, every run checkpointed
 
 
@@ -144,12 +196,9 @@ def _cmd_evaluate(a: argparse.Namespace) -> int:
     from reflexjax import params as prm
     from reflexjax.optimize import build_rollout, evaluate_raw, evaluation_summary
 
+    _check_duration(a.duration)
     cfg = _cfg_for_params(a.config, a.params)
     raw = prm.load_for(a.params, cfg.schedule.active)
-    if a.duration is not None and not a.duration > 0:
-        from reflexjax.errors import UserError
-
-        raise UserError(f"--duration must be positive, got {a.duration}")
     ro = build_rollout(cfg, duration=a.duration)
     s = evaluate_raw(ro, raw)
     res = evaluation_summary(s, cfg.evaluation)
@@ -163,21 +212,39 @@ def _cmd_evaluate(a: argparse.Namespace) -> int:
     return 0
 
 
+def _check_duration(duration: float | None) -> None:
+    """``--duration`` must be a simulated time in (0, 3600] s."""
+    if duration is not None and not (math.isfinite(duration) and 0 < duration <= 3600):
+        from reflexjax.errors import UserError
+
+        raise UserError(f"--duration must be in (0, 3600] s, got {duration}")
+
+
 def _cmd_report(a: argparse.Namespace) -> int:
+    from reflexjax import runfolder as rf
     from reflexjax.report import report_command
 
+    _check_duration(a.duration)
+    rf.ensure_dir(a.out)  # before the rollout: a bad --out is found at once
     return report_command(a.source, a.out, a.config, a.duration)
 
 
 def _cmd_render(a: argparse.Namespace) -> int:
+    from reflexjax import runfolder as rf
     from reflexjax.render import render_command
 
+    _check_duration(a.duration)
+    out = Path(a.out)
+    rf.check_file_target(out if a.out.lower().endswith(".mp4") else out / "walk.mp4", "video")
     return render_command(a.params, a.out, a.config, a.duration)
 
 
 def _cmd_demo(a: argparse.Namespace) -> int:
+    from reflexjax import runfolder as rf
     from reflexjax.report import demo_command
 
+    _check_duration(a.duration)
+    rf.ensure_dir(a.out)
     return demo_command(a.out, a.duration)
 
 
@@ -188,15 +255,22 @@ def _add_dist_args(q: argparse.ArgumentParser) -> None:
     q.add_argument("--process-id", type=int, help="multi-host: this process's index")
 
 
+class _Parser(argparse.ArgumentParser):
+    """argparse with one-line usage errors (exit 2)."""
+
+    def error(self, message: str):  # type: ignore[override]
+        self.exit(2, f"reflexjax: error: {self.prog}: {message} (see {self.prog} --help)\n")
+
+
 def build_parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(prog="reflexjax", description=__doc__)
-    sub = p.add_subparsers(dest="cmd", required=True)
+    p = _Parser(prog="reflexjax", description=__doc__)
+    sub = p.add_subparsers(dest="cmd", required=True, parser_class=_Parser)
     q = sub.add_parser("info", help="describe the assembled model (model card)")
     q.add_argument("--json", action="store_true")
     q.add_argument("--variant", default="3d", choices=["3d", "2d"])
     q.set_defaults(fn=_cmd_info)
     q = sub.add_parser("params", help="show or check a parameter file")
-    ps = q.add_subparsers(dest="params_cmd", required=True)
+    ps = q.add_subparsers(dest="params_cmd", required=True, parser_class=_Parser)
     s = ps.add_parser("show")
     s.add_argument("file", nargs="?")
     s.add_argument("--json", action="store_true")
@@ -207,7 +281,8 @@ def build_parser() -> argparse.ArgumentParser:
     q.add_argument("config")
     q.add_argument("--out")
     q.add_argument("--generations", type=int)
-    q.add_argument("--resume", action="store_true")
+    q.add_argument("--resume", action="store_true", help="continue the run in --out from its last checkpoint")
+    q.add_argument("--overwrite", action="store_true", help="start over: move an old run in --out aside to OUT.old-K")
     q.add_argument("--no-finish", action="store_true", help="skip the final single-world selection (resume later)")
     _add_dist_args(q)
     q.set_defaults(fn=_cmd_optimize)
@@ -216,7 +291,8 @@ def build_parser() -> argparse.ArgumentParser:
     q.add_argument("--out")
     q.add_argument("--generations", type=int, help="generation count of every run")
     q.add_argument("--only", help="comma-separated run names")
-    q.add_argument("--resume", action="store_true")
+    q.add_argument("--resume", action="store_true", help="continue every run from its last checkpoint")
+    q.add_argument("--overwrite", action="store_true", help="start over: move old runs aside to OUT/NAME.old-K")
     q.add_argument("--no-finish", action="store_true", help="skip the final single-world selections")
     q.add_argument("--time-limit", type=float, help="stop (checkpointed) after this many seconds")
     _add_dist_args(q)
@@ -257,12 +333,51 @@ def build_parser() -> argparse.ArgumentParser:
     return p
 
 
+def _on_signal(signum: int, _frame) -> None:
+    """Outside an optimisation loop (which stops at a generation's end): say so and exit at once."""
+    import os
+    import signal
+
+    try:
+        name = signal.Signals(signum).name
+        os.write(2, f"reflexjax: {name}: stopped (a run continues with --resume from its last checkpoint)\n".encode())
+    finally:
+        os._exit(128 + signum)
+
+
+def _install_signals() -> dict:
+    import signal
+    import threading
+
+    if threading.current_thread() is not threading.main_thread():
+        return {}
+    old = {}
+    for name in ("SIGINT", "SIGTERM", "SIGHUP"):
+        if hasattr(signal, name):
+            s = getattr(signal, name)
+            old[s] = signal.signal(s, _on_signal)
+    return old
+
+
+def _file_system_error(e: OSError) -> str | None:
+    """One line for an OS error a user's file system causes (full, read-only, name too long), else None."""
+    import errno
+
+    from reflexjax.runfolder import reason
+
+    if e.errno in (errno.ENOSPC, errno.EDQUOT, errno.EROFS, errno.ENAMETOOLONG, errno.EACCES, errno.ENOTDIR,
+                   errno.EISDIR, errno.EEXIST):
+        return f"{e.filename or 'file system'}: {reason(e)}"
+    return None
+
+
 def main(argv: list[str] | None = None) -> int:
     import reflexjax  # noqa: F401  (silences MJX's import message)
     from reflexjax.errors import UserError
 
     parser = build_parser()
     a = parser.parse_args(argv)
+    old = _install_signals()
     try:
         fn = getattr(a, "fn", None) or a.func
         return int(fn(a) or 0)
@@ -272,6 +387,27 @@ def main(argv: list[str] | None = None) -> int:
     except KeyboardInterrupt:
         print("reflexjax: interrupted (resume with --resume)", file=sys.stderr)
         return 130
+    except OSError as e:
+        msg = _file_system_error(e)
+        if msg is None:
+            raise
+        print(f"reflexjax: error: {msg}", file=sys.stderr)
+        return 2
+    except MemoryError:
+        print("reflexjax: error: out of memory (lower [optimizer] population or [evaluation] scenarios)",
+              file=sys.stderr)
+        return 2
+    except Exception as e:
+        if "RESOURCE_EXHAUSTED" not in str(e):
+            raise
+        print("reflexjax: error: out of device memory (lower [optimizer] population or [evaluation] scenarios): "
+              + str(e).strip().splitlines()[0][:200], file=sys.stderr)
+        return 2
+    finally:
+        import signal
+
+        for s, h in old.items():
+            signal.signal(s, h)
 
 
 if __name__ == "__main__":

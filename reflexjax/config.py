@@ -171,25 +171,48 @@ def _closest(name: str, options) -> str:
 def _typed(value: Any, default: Any, where: str) -> Any:
     if isinstance(default, tuple):
         if not isinstance(value, list) or any(isinstance(v, bool) or not isinstance(v, int | float) for v in value):
-            raise UserError(f"{where}: expected a list of numbers, got {value!r}")
-        return tuple(float(v) for v in value)
+            raise UserError(f"{where}: expected a list of numbers, got {_short(value)}")
+        if len(value) > 1000:
+            raise UserError(f"{where}: at most 1000 numbers, got {len(value)}")
+        return tuple(_finite(v, where) for v in value)
     if isinstance(default, bool):
         if not isinstance(value, bool):
-            raise UserError(f"{where}: expected true/false, got {value!r}")
+            raise UserError(f"{where}: expected true/false, got {_short(value)}")
         return value
     if isinstance(default, int):
         if isinstance(value, bool) or not isinstance(value, int):
-            raise UserError(f"{where}: expected an integer, got {value!r}")
+            raise UserError(f"{where}: expected an integer, got {_short(value)}")
+        if not -2**63 <= value < 2**63:
+            raise UserError(f"{where}: integer out of range, got {_short(value)}")
         return value
     if isinstance(default, float):
         if isinstance(value, bool) or not isinstance(value, int | float):
-            raise UserError(f"{where}: expected a number, got {value!r}")
-        return float(value)
+            raise UserError(f"{where}: expected a number, got {_short(value)}")
+        return _finite(value, where)
     if isinstance(default, str):
         if not isinstance(value, str):
-            raise UserError(f"{where}: expected a string, got {value!r}")
+            raise UserError(f"{where}: expected a string, got {_short(value)}")
+        if len(value) > 4096 or "\0" in value:
+            raise UserError(f"{where}: expected a string of at most 4096 characters without NUL, got {_short(value)}")
         return value
-    raise UserError(f"{where}: unsupported value {value!r}")
+    raise UserError(f"{where}: unsupported value {_short(value)}")
+
+
+def _short(value: Any) -> str:
+    """``repr(value)`` cut to one short line for a message."""
+    text = repr(value).replace("\n", " ")
+    return text if len(text) <= 60 else text[:57] + "..."
+
+
+def _finite(value: int | float, where: str) -> float:
+    """A finite float from a TOML number (nan, inf and integers beyond the float range are errors)."""
+    try:
+        x = float(value)
+    except OverflowError:
+        raise UserError(f"{where}: number out of range, got {_short(value)}") from None
+    if not math.isfinite(x):
+        raise UserError(f"{where}: expected a finite number, got {x}")
+    return x
 
 
 def from_dict(data: dict[str, Any], source: str = "<dict>", base_dir: Path | None = None) -> Config:
@@ -248,6 +271,17 @@ def validate(cfg: Config, base_dir: Path | None = None) -> None:
         raise UserError(f"{src}: [{sec}] {key} {msg}")
 
     b, e, o, c = cfg.body, cfg.evaluation, cfg.optimizer, cfg.controller
+    for sec in SECTIONS:  # every number finite (a config built in code skips _typed)
+        for f in dataclasses.fields(getattr(cfg, sec)):
+            v = getattr(getattr(cfg, sec), f.name)
+            vals = v if isinstance(v, tuple) else (v,)
+            if any(isinstance(x, float) and not math.isfinite(x) for x in vals):
+                bad(sec, f.name, f"must be finite, got {v}")
+    if bad_run_name(cfg.run.name):
+        bad("run", "name", "must be a folder name (1-100 characters, no '/', '\\' or control characters, "
+            f"not starting with '.'), got {cfg.run.name!r}")
+    if not 0 <= cfg.run.seed < 2**32:
+        bad("run", "seed", f"must be in [0, 2^32 - 1] (JAX keys hold 32 bits), got {cfg.run.seed}")
     if not 1 <= cfg.run.devices <= 4096:
         bad("run", "devices", f"must be in [1, 4096], got {cfg.run.devices}")
     if b.variant not in ("3d", "2d"):
@@ -286,9 +320,9 @@ def validate(cfg: Config, base_dir: Path | None = None) -> None:
         bad("evaluation", "duration", f"must be positive, got {e.duration}")
     if e.duration > 3600:
         bad("evaluation", "duration", f"must be at most 3600 s, got {e.duration}")
-    if not e.chunk > 0:
-        bad("evaluation", "chunk", f"must be positive, got {e.chunk}")
-    if e.v_tgt < 0 or e.v_tgt > 10:
+    if not 0 < e.chunk <= 3600:
+        bad("evaluation", "chunk", f"must be in (0, 3600] s, got {e.chunk}")
+    if not 0 <= e.v_tgt <= 10:
         bad("evaluation", "v_tgt", f"must be in [0, 10] m/s, got {e.v_tgt}")
     from reflexjax.metabolic import MODELS
 
@@ -306,16 +340,18 @@ def validate(cfg: Config, base_dir: Path | None = None) -> None:
         bad("evaluation", "fall_height", f"must be in (0.2, 1.3) m, got {e.fall_height}")
     if o.strategy not in STRATEGIES:
         bad("optimizer", "strategy", f"must be one of {STRATEGIES}, got {o.strategy!r}")
-    if o.population < 2:
-        bad("optimizer", "population", f"must be >= 2, got {o.population}")
-    if o.generations < 1:
-        bad("optimizer", "generations", f"must be >= 1, got {o.generations}")
-    if not o.sigma0 > 0:
-        bad("optimizer", "sigma0", f"must be positive, got {o.sigma0}")
+    if not 2 <= o.population <= 2**24:
+        bad("optimizer", "population", f"must be in [2, 2^24], got {o.population}")
+    if not 1 <= o.generations <= 10**7:
+        bad("optimizer", "generations", f"must be in [1, 10^7], got {o.generations}")
+    if not 0 < o.sigma0 <= 10:
+        bad("optimizer", "sigma0", f"must be in (0, 10] (raw multipliers), got {o.sigma0}")
+    if not 0 <= o.max_restarts <= 20:
+        bad("optimizer", "max_restarts", f"must be in [0, 20], got {o.max_restarts}")
     if o.restarts not in RESTARTS:
         bad("optimizer", "restarts", f"must be one of {RESTARTS}, got {o.restarts!r}")
-    if o.checkpoint_every < 1:
-        bad("optimizer", "checkpoint_every", f"must be >= 1, got {o.checkpoint_every}")
+    if not 1 <= o.checkpoint_every <= 10**7:
+        bad("optimizer", "checkpoint_every", f"must be in [1, 10^7], got {o.checkpoint_every}")
     if o.final_samples < 0 or o.final_samples > 100:
         bad("optimizer", "final_samples", f"must be in [0, 100], got {o.final_samples}")
     if not 0 <= o.target_speed_tol <= o.final_speed_tol:
@@ -323,10 +359,10 @@ def validate(cfg: Config, base_dir: Path | None = None) -> None:
             f"(0 = final_speed_tol), got {o.target_speed_tol}")
     if o.final_scenarios not in FINAL_SCENARIOS:
         bad("optimizer", "final_scenarios", f"must be one of {FINAL_SCENARIOS}, got {o.final_scenarios!r}")
-    if not o.final_speed_tol > 0:
-        bad("optimizer", "final_speed_tol", f"must be positive, got {o.final_speed_tol}")
-    if not o.learning_rate > 0:
-        bad("optimizer", "learning_rate", f"must be positive, got {o.learning_rate}")
+    if not 0 < o.final_speed_tol <= 10:
+        bad("optimizer", "final_speed_tol", f"must be in (0, 10] m/s, got {o.final_speed_tol}")
+    if not 0 < o.learning_rate <= 10:
+        bad("optimizer", "learning_rate", f"must be in (0, 10], got {o.learning_rate}")
     if e.cost not in ("eqn1", "turn", "heading"):
         bad("evaluation", "cost", f"must be 'eqn1', 'turn' or 'heading', got {e.cost!r}")
     if not 0 <= e.heading_tgt <= 180:
@@ -346,10 +382,29 @@ def validate(cfg: Config, base_dir: Path | None = None) -> None:
                 bad("schedule", key, f"file not found: {resolve(f, base_dir)}")
     if not 0 <= e.yaw_weight <= 1e4:
         bad("evaluation", "yaw_weight", f"must be in [0, 1e4], got {e.yaw_weight}")
+    if not 0 <= cfg.terrain.seed < 2**32 - 64:
+        bad("terrain", "seed", f"must be in [0, 2^32 - 65] (scenario k uses seed + k), got {cfg.terrain.seed}")
     cfg.terrain.validate(src)
     ic = cfg.initial
     if not -5 <= ic.speed <= 10:
         bad("initial", "speed", f"must be in [-5, 10] m/s, got {ic.speed}")
+    if not -5 <= ic.lateral_speed <= 5:
+        bad("initial", "lateral_speed", f"must be in [-5, 5] m/s, got {ic.lateral_speed}")
+    for key in ("ankle_L", "knee_L", "hip_L", "ankle_R", "knee_R", "hip_R"):  # paper angles, standing 90/180
+        if not 0 < getattr(ic, key) < 360:
+            bad("initial", key, f"must be in (0, 360) deg, got {getattr(ic, key)}")
+    for key in ("roll_L", "roll_R", "whole_roll"):
+        if not -90 <= getattr(ic, key) <= 90:
+            bad("initial", key, f"must be in [-90, 90] deg, got {getattr(ic, key)}")
+    for key in ("ball_x", "ball_y"):
+        if not -100 <= getattr(ic, key) <= 100:
+            bad("initial", key, f"must be in [-100, 100] m, got {getattr(ic, key)}")
+
+
+def bad_run_name(name: str) -> bool:
+    """Whether ``name`` cannot be a run's folder name (a path, empty, hidden, over 100 characters)."""
+    return (not name or len(name) > 100 or name.startswith(".") or any(ch in name for ch in "/\\")
+            or any(ord(ch) < 32 or ord(ch) == 127 for ch in name))
 
 
 def resolve(path: str, base_dir: Path | None) -> Path:
@@ -375,6 +430,9 @@ def load_config(path: str | Path) -> Config:
     """Read and validate a TOML config file."""
     p = Path(path)
     data = read_toml(p)
+    if not data:
+        raise UserError(f"{p}: the config is empty; name at least its [optimizer] settings (an empty config "
+                        "would start the default 400-generation run)")
     return from_dict(data, source=str(p), base_dir=p.parent)
 
 

@@ -15,10 +15,8 @@ class UserError(Exception):
 
 
 def output_folder(path: str | Path) -> Path:
-    """Create ``path`` (and parents) for a command's outputs; a failure is a one-line :class:`UserError`."""
-    p = Path(path)
-    try:
-        p.mkdir(parents=True, exist_ok=True)
-    except OSError as err:
-        raise UserError(f"{p}: cannot create the output folder ({err.strerror or err})") from None
-    return p
+    """Create ``path`` (and parents) for a command's outputs and check that it can be written; a failure
+    (a file there, read-only, full, name too long) is a one-line :class:`UserError`."""
+    from reflexjax.runfolder import ensure_dir
+
+    return ensure_dir(path)

@@ -11,11 +11,14 @@ from __future__ import annotations
 import dataclasses
 import json
 import math
+import os
+import re
 import shutil
 import signal
 import sys
 import threading
 import time
+import weakref
 from pathlib import Path
 from typing import Any
 
@@ -26,6 +29,7 @@ import optax
 from evosax.algorithms import CMA_ES, Open_ES, Sep_CMA_ES
 
 from reflexjax import params as prm
+from reflexjax import runfolder as rf
 from reflexjax import scenario as scn_mod
 from reflexjax.body import load_body
 from reflexjax.config import Config, EvalCfg, init_params_path, schedule_paths
@@ -35,6 +39,10 @@ from reflexjax.rollout import Rollout, RolloutConfig, Summary
 
 LOG_NAME = "log.jsonl"
 CKPT_DIR = "checkpoints"
+_CKPT_RE = re.compile(r"gen_(\d{6,})")  # a complete checkpoint's folder name (not .tmp / .del / .damaged)
+#: host-record keys every checkpoint has, with their types
+_HOST_KEYS = {"generation": int, "restart": int, "population": int, "gen_in_restart": int,
+              "best_cost": (int, float), "best_params": list, "wall_s": (int, float)}
 
 
 def rollout_config(cfg: Config) -> RolloutConfig:
@@ -252,79 +260,183 @@ class Optimizer:
         return self.out / CKPT_DIR
 
     def save_checkpoint(self, host: dict[str, Any], state) -> None:
+        """Write ``checkpoints/gen_G`` atomically (a ``.tmp`` folder, then rename) and keep the last two; a
+        failure (full disk, read-only) is one line and leaves the previous checkpoints intact."""
         import orbax.checkpoint as ocp
 
         d = self._ckpt_path()
-        d.mkdir(parents=True, exist_ok=True)
         g = host["generation"]
         target = (d / f"gen_{g:06d}").resolve()
         tmp = target.with_name(target.name + ".tmp")
-        if tmp.exists():
-            shutil.rmtree(tmp)
-        ckptr = ocp.StandardCheckpointer()
-        ckptr.save(tmp / "state", jax.tree.map(np.asarray, state))
-        ckptr.wait_until_finished()
-        (tmp / "host.json").write_text(json.dumps(host))
-        if target.exists():
-            shutil.rmtree(target)
-        tmp.rename(target)
-        for old in sorted(d.glob("gen_*"))[:-2]:  # keep the last two
-            if old != target and not old.name.endswith(".tmp"):
-                shutil.rmtree(old, ignore_errors=True)
+        try:
+            d.mkdir(parents=True, exist_ok=True)
+            for junk in [*d.glob("gen_*.tmp"), *d.glob("gen_*.del")]:  # left by a crash
+                shutil.rmtree(junk, ignore_errors=True)
+            ckptr = ocp.StandardCheckpointer()
+            ckptr.save(tmp / "state", jax.tree.map(np.asarray, state))
+            ckptr.wait_until_finished()
+            (tmp / "host.json").write_text(json.dumps(host))
+            if target.exists():  # the same generation saved again (a resumed run): swap, never a gap
+                target.rename(target.with_name(target.name + ".del"))
+            tmp.rename(target)
+        except Exception as err:  # noqa: BLE001 - orbax wraps OSError in its own types
+            shutil.rmtree(tmp, ignore_errors=True)
+            last = self.latest_checkpoint()
+            keep = f"the checkpoint of generation {int(last.name[4:])} is intact" if last else "no checkpoint yet"
+            raise rf.FolderError(f"{d}: cannot write the checkpoint of generation {g} ({_io_reason(err)}); "
+                                 f"{keep}; fix that and continue with --resume") from None
+        for old in self._checkpoint_dirs()[2:]:  # keep the last two
+            gone = old.with_name(old.name + ".del")
+            try:
+                old.rename(gone)
+            except OSError:
+                continue
+            shutil.rmtree(gone, ignore_errors=True)
 
-    def latest_checkpoint(self) -> Path | None:
+    def _checkpoint_dirs(self) -> list[Path]:
+        """Complete checkpoint folders, newest first (whether intact is checked on loading)."""
         d = self._ckpt_path()
         if not d.is_dir():
-            return None
-        cands = sorted(p for p in d.glob("gen_*") if not p.name.endswith(".tmp") and (p / "host.json").is_file())
-        return cands[-1] if cands else None
+            return []
+        return sorted((p for p in d.iterdir() if _CKPT_RE.fullmatch(p.name) and p.is_dir()),
+                      key=lambda p: int(p.name[4:]), reverse=True)
 
-    def load_checkpoint(self, path: Path):
+    def latest_checkpoint(self) -> Path | None:
+        cands = [p for p in self._checkpoint_dirs() if (p / "host.json").is_file()]
+        return cands[0] if cands else None
+
+    def read_host(self, path: Path) -> dict[str, Any]:
+        """The host record of checkpoint ``path``; raises :class:`DamagedCheckpoint` if it is not whole."""
+        try:
+            host = json.loads((path / "host.json").read_text())
+        except (OSError, UnicodeDecodeError, ValueError, RecursionError) as err:
+            raise DamagedCheckpoint(f"host.json: {_io_reason(err)}") from None
+        if not isinstance(host, dict):
+            raise DamagedCheckpoint("host.json is not an object")
+        for k, t in _HOST_KEYS.items():
+            if not isinstance(host.get(k), t) or isinstance(host.get(k), bool):
+                raise DamagedCheckpoint(f"host.json lacks a valid {k!r}")
+        if host["generation"] != int(path.name[4:]):
+            raise DamagedCheckpoint(f"host.json is of generation {host['generation']}")
+        return host
+
+    def load_checkpoint(self, path: Path, host: dict[str, Any] | None = None):
+        """(host record, strategy state) of checkpoint ``path``; raises :class:`DamagedCheckpoint`."""
         import orbax.checkpoint as ocp
 
-        host = json.loads((path / "host.json").read_text())
+        host = self.read_host(path) if host is None else host
+        if host["population"] < 2:
+            raise DamagedCheckpoint(f"host.json has population {host['population']}")
         like = self.init_state(host["population"], host["restart"], self.x0)
         abstract = jax.tree.map(lambda a: jax.ShapeDtypeStruct(np.shape(a), np.asarray(a).dtype), like)
-        state = ocp.StandardCheckpointer().restore(path.resolve() / "state", abstract)
+        try:
+            state = ocp.StandardCheckpointer().restore(path.resolve() / "state", abstract)
+        except Exception as err:  # noqa: BLE001 - orbax/tensorstore raise many types for a damaged file
+            raise DamagedCheckpoint(f"state: {_io_reason(err)}") from None
         state = jax.tree.map(jnp.asarray, state)
         return host, state
 
-    # -- main loop -------------------------------------------------------------------------------------
-    def start(self, resume: bool = False):
-        """Fresh (or resumed) host record and strategy state; writes config.json."""
+    def settings(self) -> dict[str, Any]:
+        """What fixes a run's samples: population, seed, strategy and search dimensions (resume checks them)."""
         o = self.cfg.optimizer
-        self.out.mkdir(parents=True, exist_ok=True)
+        return {"population": o.population, "seed": self.cfg.run.seed, "strategy": o.strategy,
+                "dimensions": int(np.size(self.x0))}
+
+    def _check_settings(self, host: dict[str, Any]) -> None:
+        """Refuse to resume a run whose population, seed, strategy or dimensions differ from the checkpoint's."""
+        old = dict(host.get("settings") or {})
+        if not old:  # a checkpoint from before settings were recorded: the run's config.json
+            try:
+                rec = json.loads((self.out / "config.json").read_text())
+                old = {"population": rec["optimizer"]["population"], "seed": rec["run"]["seed"],
+                       "strategy": rec["optimizer"]["strategy"]}
+            except (OSError, ValueError, KeyError, TypeError):
+                old = {}
+            old["dimensions"] = len(host["best_params"])
+        new = self.settings()
+        diff = [f"{k} {old[k]!r} -> {new[k]!r}" for k in new if k in old and old[k] != new[k]]
+        if diff:
+            raise UserError(f"{self.out}: cannot resume with changed {', '.join(diff)} (the checkpoint holds "
+                            "the old run); restore the setting, or start a new run with another --out or "
+                            "--overwrite")
+
+    def _resume_point(self):
+        """(host, state) of the newest intact checkpoint, or None; damaged newer ones are renamed
+        ``gen_G.damaged`` with a one-line warning."""
+        for path in self._checkpoint_dirs():
+            try:
+                host = self.read_host(path)
+                self._check_settings(host)
+                return self.load_checkpoint(path, host)
+            except DamagedCheckpoint as err:
+                bad = path.with_name(path.name + ".damaged")
+                try:
+                    path.rename(bad)
+                except OSError:
+                    bad = path
+                print(f"reflexjax: warning: {path} is damaged ({err}); set aside as {bad.name}, trying the "
+                      "previous checkpoint", file=sys.stderr)
+        return None
+
+    # -- main loop -------------------------------------------------------------------------------------
+    def start(self, resume: bool = False, overwrite: bool = False):
+        """Fresh (or resumed) host record and strategy state; claims the output folder (lock; no start over an
+        existing run unless ``overwrite``, which moves it aside) and writes config.json."""
+        o = self.cfg.optimizer
+        lk = rf.claim(self.out, resume=resume, overwrite=overwrite)
+        if getattr(self, "_lock", None) is None:
+            self._lock = lk
+        else:
+            lk.release()  # one hold per Optimizer
         log_path = self.out / LOG_NAME
         host = {"generation": 0, "restart": 0, "population": o.population, "gen_in_restart": 0,
                 "best_cost": float("inf"), "best_params": np.asarray(self.x0).tolist(), "wall_s": 0.0,
-                "best_restart_cost": float("inf"), "stagnant": 0, "restart_small_budget": 0}
+                "best_restart_cost": float("inf"), "stagnant": 0, "restart_small_budget": 0,
+                "settings": self.settings()}
         state = None
         if resume:
-            ck = self.latest_checkpoint()
-            if ck is not None:
-                host, state = self.load_checkpoint(ck)
-                _truncate_log(log_path, host["generation"])
-                changed = objective_changes(self.out / "config.json", self.cfg.to_dict())
-                if changed and np.isfinite(host["best_cost"]):
-                    # costs of the old objective do not rank against the new one: forget the best value (keep
-                    # its parameters as the incumbent), so that the first generation under the new one sets it
-                    print(f"{self.out.name}: objective changed since the checkpoint ({', '.join(changed)}); "
-                          "best cost so far reset", file=sys.stderr)
-                    host["best_cost"] = float("inf")
-                    host["best_restart_cost"] = float("inf")
-                    host.setdefault("objective_changes", []).append(
-                        {"generation": host["generation"], "changed": changed})
+            loaded = self._resume_point()
+            if loaded is not None:
+                host, state = loaded
+                note = rf.trim_log(log_path, host["generation"])
+                if note:
+                    print(f"reflexjax: warning: {note}", file=sys.stderr)
+                self._note_changes(host)
+                host.setdefault("settings", self.settings())
+            elif rf.started(self.out):
+                raise rf.FolderError(f"{self._ckpt_path()}: no intact checkpoint to resume from, but the run has "
+                                     f"started ({rf.describe(self.out)}); nothing was changed; start over with "
+                                     "--overwrite (moves it aside)")
             else:
                 print(f"no checkpoint in {self._ckpt_path()}; starting fresh", file=sys.stderr)
                 resume = False
+                rf.trim_log(log_path, 0)
+        rf.write_text(self.out / "config.json", json.dumps(self.cfg.to_dict(), indent=2))
         if not resume:
-            if log_path.exists():
-                log_path.unlink()
-            if self._ckpt_path().exists():
-                shutil.rmtree(self._ckpt_path())
             state = self.init_state(host["population"], 0, self.x0)
-        (self.out / "config.json").write_text(json.dumps(self.cfg.to_dict(), indent=2))
+            self.save_checkpoint(host, state)  # generation 0: a started run always has a checkpoint
         return host, state
+
+    def _note_changes(self, host: dict[str, Any]) -> None:
+        """Record (in the host record, and one line on stderr) config changes a resume brings."""
+        rec = self.out / "config.json"
+        changed = objective_changes(rec, self.cfg.to_dict())
+        if changed and np.isfinite(host["best_cost"]):
+            # costs of the old objective do not rank against the new one: forget the best value (keep
+            # its parameters as the incumbent), so that the first generation under the new one sets it
+            print(f"{self.out.name}: objective changed since the checkpoint ({', '.join(changed)}); "
+                  "best cost so far reset", file=sys.stderr)
+            host["best_cost"] = float("inf")
+            host["best_restart_cost"] = float("inf")
+            host.setdefault("objective_changes", []).append(
+                {"generation": host["generation"], "changed": changed})
+        other = setting_changes(rec, self.cfg.to_dict())
+        if other:
+            print(f"{self.out.name}: resumed at generation {host['generation']} with changed "
+                  + ", ".join(f"{k} {a!r} -> {b!r}" for k, (a, b) in other.items())
+                  + " (recorded as config_changes in summary.json)", file=sys.stderr)
+            host.setdefault("config_changes", []).append(
+                {"generation": host["generation"], "changed": {k: list(v) for k, v in other.items()}})
 
     def record(self, host, state, pop, fit, summ, wall: float, total: int):
         """Log one finished generation, maybe restart, maybe checkpoint; returns (state, stats). In a sweep
@@ -336,8 +448,7 @@ class Optimizer:
         host["wall_s"] += wall
         if stats.device not in host.setdefault("devices", []):
             host["devices"].append(stats.device)
-        with (self.out / LOG_NAME).open("a") as f:
-            f.write(json.dumps(dataclasses.asdict(stats)) + "\n")
+        rf.append_line(self.out / LOG_NAME, json.dumps(dataclasses.asdict(stats)))
         self._maybe_restart(host, state, stats)
         if host.pop("_reset", False):
             state = self.init_state(host["population"], host["restart"], jnp.asarray(host["best_params"]))
@@ -361,39 +472,60 @@ class Optimizer:
         return host["generation"] >= total or "target_generation" in host
 
     def run(self, generations: int | None = None, resume: bool = False, progress: bool | None = None,
-            stop_after: int | None = None, finish: bool = True) -> dict[str, Any]:
+            stop_after: int | None = None, finish: bool = True, overwrite: bool = False) -> dict[str, Any]:
         """Run (or resume) the optimisation; returns the summary dict. ``stop_after`` interrupts after
         that many generations of this call (tests use it to simulate a crash); ``finish=False`` skips the
-        final selection (run it later with ``--resume``)."""
+        final selection (run it later with ``--resume``); ``overwrite`` moves an old run in the folder aside.
+
+        SIGINT / SIGTERM (:class:`StopRequest`) stop after the current generation with a checkpoint, or
+        between two candidates of the final selection, which then waits for ``--resume``."""
         total = generations if generations is not None else self.cfg.optimizer.generations
-        host, state = self.start(resume)
-        bar = _Progress(total, host["generation"], progress)
-        done_here = 0
+        check_memory(self.rollout, self.cfg.optimizer.population * self.n_scen, self.cfg.run.devices,
+                     f"{self.cfg.source}: [optimizer] population {self.cfg.optimizer.population}")
         try:
             with StopRequest() as stop:
-                while not self.done(host, total):
-                    strat, sparams, gen = self.gen_fn(host["population"])
-                    t0 = time.perf_counter()
-                    state, pop, fit, summ = gen(state, self.key(host["restart"], host["gen_in_restart"]))
-                    fit = np.asarray(jax.block_until_ready(fit))
-                    wall = time.perf_counter() - t0
-                    state, stats = self.record(host, state, pop, fit, summ, wall, total)
-                    bar.update(stats, host["best_cost"])
-                    done_here += 1
-                    if stop.signal is not None and not self.done(host, total):
-                        self.save_checkpoint(host, state)
-                        break
-                    if stop_after is not None and done_here >= stop_after:
-                        break
+                host, state = self.start(resume, overwrite)
+                bar = _Progress(total, host["generation"], progress)
+                done_here = 0
+                try:
+                    while not self.done(host, total) and stop.signal is None:
+                        strat, sparams, gen = self.gen_fn(host["population"])
+                        t0 = time.perf_counter()
+                        state, pop, fit, summ = gen(state, self.key(host["restart"], host["gen_in_restart"]))
+                        fit = np.asarray(jax.block_until_ready(fit))
+                        wall = time.perf_counter() - t0
+                        state, stats = self.record(host, state, pop, fit, summ, wall, total)
+                        bar.update(stats, host["best_cost"])
+                        done_here += 1
+                        if stop.signal is not None and not self.done(host, total):
+                            self.save_checkpoint(host, state)
+                            break
+                        if stop_after is not None and done_here >= stop_after:
+                            break
+                finally:
+                    bar.close()
+                if stop.signal is None and self.done(host, total):
+                    if not finish:
+                        return {"generations": host["generation"], "finished": False}
+                    try:
+                        return self.finish(host, state, stop)
+                    except Interrupted:
+                        pass
         finally:
-            bar.close()
+            self.release()
         if stop.signal is not None:  # checkpointed; a finished run's final selection waits for --resume
-            return {"interrupted_at": host["generation"], "signal": stop.signal}
-        if self.done(host, total):
-            if not finish:
-                return {"generations": host["generation"], "finished": False}
-            return self.finish(host, state)
+            out = {"interrupted_at": host["generation"], "signal": stop.signal}
+            if self.done(host, total):
+                out["final_selection"] = "pending"
+            return out
         return {"interrupted_at": host["generation"]}
+
+    def release(self) -> None:
+        """Give up the output folder's lock (taken by :meth:`start`)."""
+        lk = getattr(self, "_lock", None)
+        self._lock = None
+        if lk is not None:
+            lk.release()
 
     def _stats(self, gen_no, host, state, pop, fit, summ: Summary, wall) -> GenStats:
         i = int(np.argmin(fit))
@@ -438,7 +570,8 @@ class Optimizer:
         host["stagnant"] = 0
         host["_reset"] = True
 
-    def select_final(self, host: dict[str, Any], state=None) -> tuple[np.ndarray, Summary, str, list[dict[str, Any]]]:
+    def select_final(self, host: dict[str, Any], state=None, stop: StopRequest | None = None
+                     ) -> tuple[np.ndarray, Summary, str, list[dict[str, Any]]]:
         """Re-evaluate candidates one world at a time — exactly as ``reflexjax evaluate`` will — and keep one.
 
         Candidates: the best so far, the distribution mean, the last generation's best three, and
@@ -455,6 +588,8 @@ class Optimizer:
         A gait on the edge of the six-steady-steps test can pass inside a batch and fail alone (float
         rounding differs with the batch shape and the dynamics are chaotic); selecting by the single-world
         evaluation makes the shipped numbers reproducible by the user's own command.
+
+        A stop request (``stop``) between two candidates raises :class:`Interrupted`.
         """
         o, e = self.cfg.optimizer, self.cfg.evaluation
         rollout = self.final_rollout()
@@ -475,6 +610,8 @@ class Optimizer:
                 self.cfg.terrain, e.speed_offsets(), rollout.n_tiles, rollout.n_obstacles))
         rows, scored = [], []
         for name, p in cands:
+            if stop is not None and stop.signal is not None:
+                raise Interrupted(stop.signal)
             if p is None:
                 continue
             raw = np.asarray(self.params_of(jnp.asarray(p, jnp.float32)))
@@ -509,12 +646,16 @@ class Optimizer:
             self._final = build_rollout(self.cfg)
         return self._final
 
-    def finish(self, host: dict[str, Any], state=None) -> dict[str, Any]:
+    def finish(self, host: dict[str, Any], state=None, stop: StopRequest | None = None) -> dict[str, Any]:
+        """The final selection; writes best_params.json and summary.json (atomically, in that order)."""
         e = self.cfg.evaluation
-        best, s, chosen, rows = self.select_final(host, state)
+        best, s, chosen, rows = self.select_final(host, state, stop)
         meta = {"source": "reflexjax optimize", "config_file": self.cfg.source, "generations": host["generation"],
                 "cost": float(self.cost(jax.tree.map(jnp.asarray, s))),
                 "candidate": chosen, "config": self.cfg.to_dict()}
+        for k in ("objective_changes", "config_changes"):
+            if host.get(k):
+                meta[k] = host[k]
         prm.save_json(self.out / "best_params.json", prm.snap_to_bounds(best), meta=meta,
                       sequence=self.sched is not None)
         summary = {
@@ -530,7 +671,10 @@ class Optimizer:
         if self.cfg.optimizer.stop_at_target:
             summary["target_generation"] = host.get("target_generation")
             summary["target_wall_s"] = host.get("target_wall_s")
-        (self.out / "summary.json").write_text(json.dumps(summary, indent=2))
+        for k in ("objective_changes", "config_changes"):
+            if host.get(k):
+                summary[k] = host[k]
+        rf.write_text(self.out / "summary.json", json.dumps(summary, indent=2))
         return summary
 
 
@@ -539,11 +683,30 @@ _NOT_OBJECTIVE = {"run", "optimizer"}
 _NOT_OBJECTIVE_KEYS = {("controller", "init_params"), ("body", "muscle_unroll")}
 
 
+class Interrupted(Exception):
+    """A stop request ended the final selection early (the run resumes it with ``--resume``)."""
+
+
+class DamagedCheckpoint(Exception):
+    """A checkpoint folder that cannot be read back whole."""
+
+
+def _say(text: str) -> None:
+    """One line on stderr from a signal handler: an unbuffered write that never raises."""
+    try:
+        os.write(2, (text + "\n").encode())
+    except Exception:  # noqa: BLE001, S110 - a closed or full stderr must not crash the handler
+        pass
+
+
 class StopRequest:
-    """Context manager: SIGINT or SIGTERM during an optimisation asks it to stop after the current generation,
-    with a checkpoint, so that an interrupted run resumes with ``--resume`` and loses nothing. A second signal
-    stops at once (``KeyboardInterrupt``: back to the last checkpoint). Handlers are installed only in the
-    main thread and restored on exit."""
+    """Context manager: SIGINT, SIGTERM or SIGHUP during an optimisation asks it to stop after the current
+    generation, with a checkpoint, so that an interrupted run resumes with ``--resume`` and loses nothing. A
+    second signal stops at once (the process exits 130, back to the last checkpoint, which a crash at any
+    moment leaves intact). The handler only sets a flag and writes one line (never raises); handlers are
+    installed only in the main thread and restored on exit."""
+
+    SIGNALS = tuple(getattr(signal, n) for n in ("SIGINT", "SIGTERM", "SIGHUP") if hasattr(signal, n))
 
     def __init__(self) -> None:
         self.signal: str | None = None
@@ -551,16 +714,21 @@ class StopRequest:
 
     def __enter__(self) -> StopRequest:
         if threading.current_thread() is threading.main_thread():
-            for s in (signal.SIGINT, signal.SIGTERM):
+            for s in self.SIGNALS:
                 self._old[s] = signal.signal(s, self._handle)
         return self
 
     def _handle(self, signum: int, _frame: Any) -> None:
+        try:
+            name = signal.Signals(signum).name
+        except ValueError:
+            name = f"signal {signum}"
         if self.signal is not None:
-            raise KeyboardInterrupt
-        self.signal = signal.Signals(signum).name
-        print(f"reflexjax: {self.signal}: stopping after this generation with a checkpoint "
-              "(again: stop now, back to the last checkpoint)", file=sys.stderr, flush=True)
+            _say(f"reflexjax: {name} again: stopping now; continue with --resume (from the last checkpoint)")
+            os._exit(130)
+        self.signal = name
+        _say(f"reflexjax: {name}: stopping after this generation with a checkpoint "
+             "(again: stop now, back to the last checkpoint)")
 
     def __exit__(self, *exc: Any) -> None:
         for s, h in self._old.items():
@@ -588,6 +756,102 @@ def objective_changes(old_config: Path, new: dict[str, Any]) -> list[str]:
         out += [f"{sec}.{k}" for k in sorted(set(a) | set(b))
                 if (sec, k) not in _NOT_OBJECTIVE_KEYS and a.get(k) != b.get(k)]
     return out
+
+
+# keys a resume may change without a record: run length, checkpointing and pure performance knobs
+_UNRECORDED = {("optimizer", "generations"), ("optimizer", "checkpoint_every"), ("run", "devices"),
+               ("run", "name"), ("body", "muscle_unroll")}
+# keys a resume may not change (checked against the checkpoint by Optimizer._check_settings)
+_FIXED = {("optimizer", "population"), ("run", "seed"), ("optimizer", "strategy")}
+
+
+def setting_changes(old_config: Path, new: dict[str, Any]) -> dict[str, tuple[Any, Any]]:
+    """``{section.key: (old, new)}`` for the [run] / [optimizer] settings and the start vector that differ
+    between a run's recorded ``config.json`` and ``new``, except the run length, checkpointing and
+    performance knobs (the objective's own changes are :func:`objective_changes`)."""
+    try:
+        old = json.loads(old_config.read_text())
+    except (OSError, ValueError, RecursionError):
+        return {}
+    if not isinstance(old, dict):
+        return {}
+    new = json.loads(json.dumps(new))
+    out = {}
+    for sec, key in sorted({(s_, k) for s_ in _NOT_OBJECTIVE for k in (new.get(s_) or {})} | _NOT_OBJECTIVE_KEYS):
+        if (sec, key) in _UNRECORDED or (sec, key) in _FIXED:
+            continue
+        a, b = (old.get(sec) or {}), (new.get(sec) or {})
+        if isinstance(a, dict) and isinstance(b, dict) and key in a and a.get(key) != b.get(key):
+            out[f"{sec}.{key}"] = (a.get(key), b.get(key))
+    return out
+
+
+def _io_reason(err: BaseException) -> str:
+    """The OS error behind ``err`` (orbax and tensorstore wrap it), in a few words."""
+    seen = err
+    for _ in range(8):
+        if isinstance(seen, OSError):
+            return rf.reason(seen)
+        nxt = seen.__cause__ or seen.__context__
+        if nxt is None:
+            break
+        seen = nxt
+    text = str(err).splitlines()[0] if str(err) else type(err).__name__
+    for needle, why in (("No space left", "the disk is full"), ("Read-only file system", "read-only file system"),
+                        ("Disk quota", "the disk quota is exhausted"), ("name too long", "file name too long")):
+        if needle in str(err):
+            return why
+    return text[:200]
+
+
+#: bytes a world needs per byte of its state during a rollout (XLA's temporaries; measured ≈ 2.5–4.5 on CPU)
+WORLD_MEMORY_FACTOR = 4
+_WORLD_BYTES: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()
+
+
+def world_bytes(rollout: Rollout) -> int:
+    """Bytes of one world's rollout state (shapes only: no compile)."""
+    if rollout not in _WORLD_BYTES:
+        shape = jax.eval_shape(rollout.init, jax.ShapeDtypeStruct((prm.N_PARAMS,), jnp.float32))
+        _WORLD_BYTES[rollout] = int(sum(np.prod(a.shape) * a.dtype.itemsize for a in jax.tree.leaves(shape)))
+    return _WORLD_BYTES[rollout]
+
+
+def device_memory(devices: int = 1) -> int | None:
+    """Memory of the first ``devices`` JAX devices (bytes; host RAM for the CPU), or None if unknown."""
+    devs = jax.devices()[:max(1, devices)]
+    if devs[0].platform == "cpu":
+        try:
+            return int(os.sysconf("SC_PHYS_PAGES") * os.sysconf("SC_PAGE_SIZE"))
+        except (ValueError, OSError, AttributeError):
+            return None
+    total = 0
+    for d in devs:
+        try:
+            stats = d.memory_stats() or {}
+        except Exception:  # noqa: BLE001 - backends without memory statistics
+            return None
+        if "bytes_limit" not in stats:
+            return None
+        total += int(stats["bytes_limit"])
+    return total
+
+
+def check_memory(rollout: Rollout, worlds: int, devices: int, what: str) -> None:
+    """Refuse (one line) a generation of ``worlds`` worlds that cannot fit the devices' memory, before any
+    compile. The estimate is the world's state times :data:`WORLD_MEMORY_FACTOR`."""
+    avail = device_memory(devices)
+    if avail is None:
+        return
+    need = worlds * world_bytes(rollout) * WORLD_MEMORY_FACTOR
+    if need > 0.9 * avail:
+        fit = max(0, int(0.9 * avail // (world_bytes(rollout) * WORLD_MEMORY_FACTOR)))
+        raise UserError(f"{what}: {worlds} worlds per generation need about {_gb(need)} of memory, "
+                        f"{jax.devices()[0].platform} has {_gb(avail)} (at most about {fit} worlds fit)")
+
+
+def _gb(n: float) -> str:
+    return f"{n / 2**30:.3g} GiB" if n < 2**50 else f"{n / 2**40:.3g} TiB"
 
 
 def device_name() -> str:
@@ -630,13 +894,6 @@ def evaluation_summary(s: Summary, e: EvalCfg) -> dict[str, Any]:
 
 def _branch_name(cost: float) -> str:
     return "steady" if cost < C0 else ("not_steady" if cost < 2 * C0 - 1e4 else "fell")
-
-
-def _truncate_log(path: Path, generation: int) -> None:
-    if not path.exists():
-        return
-    keep = [ln for ln in path.read_text().splitlines() if ln.strip() and json.loads(ln)["generation"] <= generation]
-    path.write_text("".join(ln + "\n" for ln in keep))
 
 
 class _Progress:

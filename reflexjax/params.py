@@ -423,7 +423,7 @@ def validate(raw: np.ndarray | Sequence[Any], source: str = "parameters") -> np.
     """
     try:
         p = np.array(raw, dtype=float)
-    except (TypeError, ValueError) as err:
+    except (TypeError, ValueError, OverflowError) as err:
         raise UserError(f"{source}: parameters are not numeric ({err})") from None
     if p.shape not in ((N_PARAMS,), (2, N_PARAMS)):
         raise UserError(f"{source}: parameter array has shape {p.shape}, expected (82,) or (2, 82)")
@@ -453,15 +453,23 @@ def snap_to_bounds(raw: np.ndarray | jax.Array) -> np.ndarray:
 
 def _short(value: Any) -> str:
     """A short one-line rendering of a JSON value for error messages."""
-    text = json.dumps(value, ensure_ascii=True)
-    return text if len(text) <= 40 else text[:37] + "..."
+    try:
+        text = json.dumps(value, ensure_ascii=True)
+    except (ValueError, RecursionError):
+        text = repr(type(value).__name__)
+    if len(text) > 40:
+        return text[:37] + "..."
+    return text
 
 
 def _number(value: Any, label: str, where: str) -> float:
     """A JSON number (not bool) → float, else :class:`UserError`."""
     if isinstance(value, bool) or not isinstance(value, int | float):
         raise UserError(f"{where}: {label} is not a number (got {_short(value)})")
-    x = float(value)
+    try:
+        x = float(value)
+    except OverflowError:
+        raise UserError(f"{where}: {label} is too large for a number (got {_short(value)})") from None
     if not math.isfinite(x):
         raise UserError(f"{where}: {label} is not finite ({x})")
     return x
@@ -534,9 +542,42 @@ def _read_document(p: Path) -> Any:
     except (OSError, UnicodeDecodeError) as err:
         raise UserError(f"{p}: cannot read parameter file ({err})") from None
     try:
-        return json.loads(text)
+        return json.loads(text, object_pairs_hook=_unique_keys, parse_int=_parse_int)
     except json.JSONDecodeError as err:
         raise UserError(f"{p}: invalid JSON ({err.msg} at line {err.lineno}, column {err.colno})") from None
+    except RecursionError:
+        raise UserError(f"{p}: invalid parameter file (arrays or objects nested too deeply)") from None
+    except _DuplicateKey as err:
+        raise UserError(f"{p}: duplicate key {err.args[0]!r} (each name may appear once)") from None
+    except ValueError as err:  # an integer literal too long to convert
+        raise UserError(f"{p}: invalid JSON ({err})") from None
+
+
+class _DuplicateKey(ValueError):
+    pass
+
+
+def _unique_keys(pairs: list[tuple[str, Any]]) -> dict[str, Any]:
+    """``json`` object hook: a dict, or :class:`_DuplicateKey` for a key given twice."""
+    out: dict[str, Any] = {}
+    for k, v in pairs:
+        if k in out:
+            raise _DuplicateKey(k)
+        out[k] = v
+    return out
+
+
+def _parse_int(text: str) -> int | float:
+    """``json`` integer hook: integers beyond the float range stay ints (rejected as numbers later)."""
+    if len(text) > 400:
+        raise ValueError(f"integer literal of {len(text)} digits")
+    return int(text)
+
+
+def read_document(path: str | os.PathLike[str]) -> Any:
+    """The decoded JSON of a parameter file; unreadable, invalid, too deeply nested or duplicate-key files
+    raise a one-line :class:`UserError`."""
+    return _read_document(Path(path))
 
 
 def _named(row: np.ndarray) -> dict[str, float]:
@@ -596,14 +637,28 @@ def save_json(
     (:func:`load_sequence`). Values are written with full float precision, so loading round-trips exactly.
     """
     p = Path(path)
-    text = json.dumps(_document(raw, meta, sequence), indent=2, ensure_ascii=False, allow_nan=False) + "\n"
+    try:
+        text = json.dumps(_document(raw, meta, sequence), indent=2, ensure_ascii=False, allow_nan=False) + "\n"
+    except ValueError as err:
+        raise UserError(f"{p}: cannot write parameter file: its metadata is not JSON ({err})") from None
+    tmp = None
     try:
         fd, tmp = tempfile.mkstemp(prefix=p.name + ".", suffix=".tmp", dir=p.parent)
         with os.fdopen(fd, "w", encoding="utf-8") as fh:
             fh.write(text)
+        mask = os.umask(0)
+        os.umask(mask)
+        os.chmod(tmp, 0o666 & ~mask)  # mkstemp creates 0600; a result is as readable as any other file
         os.replace(tmp, p)
     except OSError as err:
-        raise UserError(f"{p}: cannot write parameter file ({err.strerror or err})") from None
+        if tmp is not None:
+            try:
+                os.unlink(tmp)
+            except OSError:
+                pass
+        from reflexjax.runfolder import reason
+
+        raise UserError(f"{p}: cannot write parameter file ({reason(err)})") from None
 
 
 @functools.cache

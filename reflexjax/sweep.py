@@ -36,8 +36,17 @@ import jax.numpy as jnp
 import numpy as np
 
 from reflexjax import config as cfgmod
+from reflexjax import runfolder as rf
 from reflexjax.errors import UserError
-from reflexjax.optimize import Optimizer, StopRequest, build_rollout, device_name, rollout_config
+from reflexjax.optimize import (
+    Interrupted,
+    Optimizer,
+    StopRequest,
+    build_rollout,
+    check_memory,
+    device_name,
+    rollout_config,
+)
 
 RUN_KEYS = {"name", "config", "seed", "generations", "population"}
 SWEEP_KEYS = {"out", "generations"}
@@ -59,10 +68,14 @@ def load_sweep(path: str | Path) -> tuple[list[SweepRun], Path]:
         if k not in ("sweep", "runs", "overrides"):
             raise UserError(f"{p}: unknown section [{k}] (a sweep has [sweep], [overrides.*] and [[runs]])")
     overrides = data.get("overrides", {})
+    if not isinstance(overrides, dict):
+        raise UserError(f"{p}: overrides must be tables [overrides.SECTION], got {overrides!r}")
     for sec, body in overrides.items():
         if sec not in OVERRIDE_SECTIONS or not isinstance(body, dict):
             raise UserError(f"{p}: [overrides.{sec}]: not a config section (allowed: {sorted(OVERRIDE_SECTIONS)})")
     head = data.get("sweep", {})
+    if not isinstance(head, dict):
+        raise UserError(f"{p}: sweep must be a table [sweep], got {head!r}")
     for k in head:
         if k not in SWEEP_KEYS:
             raise UserError(f"{p}: unknown key '{k}' in [sweep] (allowed: {sorted(SWEEP_KEYS)})")
@@ -78,12 +91,15 @@ def load_sweep(path: str | Path) -> tuple[list[SweepRun], Path]:
     runs, names = [], set()
     for i, r in enumerate(runs_raw):
         where = f"{p}: [[runs]] #{i + 1}"
+        if not isinstance(r, dict):
+            raise UserError(f"{where}: expected a table of keys ([[runs]] with name = ..., config = ...), got {r!r}")
         for k in r:
             if k not in RUN_KEYS:
                 raise UserError(f"{where}: unknown key '{k}' (allowed: {sorted(RUN_KEYS)})")
         name, conf = r.get("name"), r.get("config")
-        if not isinstance(name, str) or not name or "/" in name:
-            raise UserError(f"{where}: name must be a non-empty string without '/', got {name!r}")
+        if not isinstance(name, str) or cfgmod.bad_run_name(name):
+            raise UserError(f"{where}: name must be a folder name (1-100 characters, no '/', '\\' or control "
+                            f"characters, not starting with '.'), got {name!r}")
         if name in names:
             raise UserError(f"{where}: duplicate run name {name!r}")
         names.add(name)
@@ -186,33 +202,42 @@ class Sweep:
         return fn
 
     def run(self, resume: bool = False, finish: bool = True, progress_every: int = 1,
-            stop_after: int | None = None, time_limit: float | None = None) -> dict[str, Any]:
+            stop_after: int | None = None, time_limit: float | None = None, overwrite: bool = False
+            ) -> dict[str, Any]:
         """Run every run to its generation count (or resume each); returns the sweep summary.
 
         ``time_limit`` (s) stops after the first generation that ends past it, checkpointing every run
         (continue with ``resume=True``); so does SIGINT / SIGTERM (:class:`~reflexjax.optimize.StopRequest`),
-        which also defers every final selection to the resumed call."""
-        self.out.mkdir(parents=True, exist_ok=True)
+        which also defers every final selection not yet made to the resumed call. The sweep folder and each
+        run's folder are locked while it runs; ``overwrite`` moves old runs aside (see
+        :func:`claim_folders`)."""
         hosts, states, status = [], [], {}
-        for r, o in zip(self.runs, self.opts, strict=True):
-            h, s = o.start(resume)
-            hosts.append(h), states.append(s)
-            status[r.name] = "running"
-        t_start = time.perf_counter()
         gen_walls: list[float] = []
-        with StopRequest() as stop:  # SIGINT / SIGTERM: stop after this generation, checkpointing every run
-            self._loop(hosts, states, status, gen_walls, stop, t_start, progress_every, stop_after, time_limit)
-        if stop.signal is not None:
-            finish = False
-        results = self._results(hosts, states, status, finish)
-        summary = {"runs": results, "device": device_name(), "generation_calls": len(gen_walls),
-                   "median_generation_s": float(np.median(gen_walls)) if gen_walls else None,
-                   "generation_wall_s": float(np.sum(gen_walls)), "total_wall_s": time.perf_counter() - t_start,
-                   "worlds_per_generation": int(sum(r.cfg.optimizer.population * r.cfg.evaluation.scenarios
-                                                    for r in self.runs))}
-        if stop.signal is not None:
-            summary["stopped_by"] = stop.signal
-        (self.out / "sweep_summary.json").write_text(json.dumps(summary, indent=2))
+        worlds = sum(r.cfg.optimizer.population * o.n_scen for r, o in zip(self.runs, self.opts, strict=True))
+        check_memory(self.rollout, worlds, self.runs[0].cfg.run.devices, f"sweep of {len(self.runs)} runs")
+        t_start = time.perf_counter()
+        lk = claim_folders(self.runs, self.out, resume, overwrite)
+        try:
+            with StopRequest() as stop:  # SIGINT / SIGTERM: stop after this generation, checkpointing every run
+                for r, o in zip(self.runs, self.opts, strict=True):
+                    h, s = o.start(resume, overwrite)
+                    hosts.append(h), states.append(s)
+                    status[r.name] = "running"
+                if stop.signal is None:
+                    self._loop(hosts, states, status, gen_walls, stop, t_start, progress_every, stop_after,
+                               time_limit)
+                results = self._results(hosts, states, status, finish and stop.signal is None, stop)
+            summary = {"runs": results, "device": device_name(), "generation_calls": len(gen_walls),
+                       "median_generation_s": float(np.median(gen_walls)) if gen_walls else None,
+                       "generation_wall_s": float(np.sum(gen_walls)), "total_wall_s": time.perf_counter() - t_start,
+                       "worlds_per_generation": worlds}
+            if stop.signal is not None:
+                summary["stopped_by"] = stop.signal
+            rf.write_text(self.out / "sweep_summary.json", json.dumps(summary, indent=2))
+        finally:
+            for o in self.opts:
+                o.release()
+            lk.release()
         return summary
 
     def _loop(self, hosts, states, status, gen_walls, stop, t_start, progress_every, stop_after,  # noqa: C901
@@ -238,10 +263,15 @@ class Sweep:
                     states[i], stats = self.opts[i].record(hosts[i], st, pop, fit, summ, wall,
                                                            self.runs[i].generations)
                     line.append(f"{name} {stats.best:.4g}/{stats.steady}s")
+                except rf.FolderError:  # a full disk or a read-only folder stops the sweep (checkpoints intact)
+                    raise
                 except Exception as err:  # a host-side failure of one run never stops the others
                     status[name] = f"failed: {type(err).__name__}: {err}"
-                    (self.out / name).mkdir(parents=True, exist_ok=True)
-                    (self.out / name / "error.txt").write_text(traceback.format_exc())
+                    try:
+                        (self.out / name).mkdir(parents=True, exist_ok=True)
+                        (self.out / name / "error.txt").write_text(traceback.format_exc())
+                    except OSError:
+                        pass
             n_worlds = sum(p * self.opts[i].n_scen for i, p in active)
             if len(gen_walls) % progress_every == 0:
                 print(f"sweep gen {max(hosts[i]['generation'] for i, _ in active)} worlds {n_worlds} "
@@ -256,10 +286,13 @@ class Sweep:
                         self.opts[i].save_checkpoint(hosts[i], states[i])
                 break
 
-    def _results(self, hosts, states, status, finish: bool) -> dict[str, Any]:
-        """Per-run status; the final selection of every finished run (if ``finish``)."""
+    def _results(self, hosts, states, status, finish: bool, stop: StopRequest | None = None) -> dict[str, Any]:
+        """Per-run status; the final selection of every finished run (if ``finish``; a stop request defers
+        the selections not yet made)."""
         results = {}
         for r, o, h, s in zip(self.runs, self.opts, hosts, states, strict=True):
+            if stop is not None and stop.signal is not None:
+                finish = False
             if status[r.name] != "running":
                 results[r.name] = {"status": status[r.name]}
                 continue
@@ -271,13 +304,37 @@ class Sweep:
                                    "generation": h["generation"]}
                 continue
             try:
-                summ = o.finish(h, s)
+                summ = o.finish(h, s, stop)
                 results[r.name] = {"status": "done", **{k: summ.get(k) for k in (
                     "fell", "steady", "speed_mps", "distance_m", "cost_of_transport", "turn_radius_m", "cost",
                     "generations", "population")}}
+            except Interrupted:
+                results[r.name] = {"status": "optimised (final selection pending: rerun with --resume)",
+                                   "generation": h["generation"]}
+            except rf.FolderError:
+                raise
             except Exception as err:
                 results[r.name] = {"status": f"failed in final selection: {type(err).__name__}: {err}"}
         return results
+
+
+def claim_folders(runs: list[SweepRun], out: Path, resume: bool = False, overwrite: bool = False):
+    """Lock the sweep folder ``out`` and check each run's folder (``out/NAME``) as ``optimize`` does: locked
+    while the sweep runs, no start over an old run without ``resume`` (``overwrite`` moves it aside to
+    ``out/NAME.old-K``). Returns the sweep folder's lock; the runs' locks are released here (each run takes
+    its own again when it starts)."""
+    from reflexjax.optimize import output_dir
+
+    out = output_dir(Path(out))
+    rf.ensure_dir(out, "sweep folder")
+    lk = rf.lock(out)
+    try:
+        for r in runs:
+            rf.claim(out / r.name, resume=resume, overwrite=overwrite).release()
+    except BaseException:
+        lk.release()
+        raise
+    return lk
 
 
 def sweep_command(path: str, resume: bool = False, finish: bool = True) -> dict[str, Any]:
@@ -285,4 +342,4 @@ def sweep_command(path: str, resume: bool = False, finish: bool = True) -> dict[
     return Sweep(runs, out).run(resume=resume, finish=finish)
 
 
-__all__ = ["Sweep", "SweepRun", "load_sweep", "sweep_command"]
+__all__ = ["Sweep", "SweepRun", "claim_folders", "load_sweep", "sweep_command"]

@@ -51,7 +51,8 @@ def test_sigterm_checkpoints_and_resume_loses_nothing(smoke_runs, smoke_cfg, smo
     before = signal.getsignal(signal.SIGTERM)
     assert opt.run(progress=False) == {"interrupted_at": 1, "signal": "SIGTERM"}
     assert signal.getsignal(signal.SIGTERM) is before  # handlers restored
-    assert [p.name for p in sorted((tmp_path / "checkpoints").glob("gen_*"))] == ["gen_000001"]
+    # generation 0 (written at the start) and generation 1 (the stop)
+    assert [p.name for p in sorted((tmp_path / "checkpoints").glob("gen_*"))] == ["gen_000000", "gen_000001"]
     opt.record = record
     opt.run(progress=False, resume=True)
     _assert_same_run(a, tmp_path)
