@@ -807,6 +807,7 @@ def _io_reason(err: BaseException) -> str:
 #: bytes a world needs per byte of its state during a rollout (XLA's temporaries; measured ≈ 2.5–4.5 on CPU)
 WORLD_MEMORY_FACTOR = 4
 _WORLD_BYTES: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()
+_WORLD_BYTES_BOUND = 2**26  # a bound of world_bytes × WORLD_MEMORY_FACTOR (the flat 3D body: ≈ 0.1 MiB)
 
 
 def world_bytes(rollout: Rollout) -> int:
@@ -841,7 +842,7 @@ def check_memory(rollout: Rollout, worlds: int, devices: int, what: str) -> None
     """Refuse (one line) a generation of ``worlds`` worlds that cannot fit the devices' memory, before any
     compile. The estimate is the world's state times :data:`WORLD_MEMORY_FACTOR`."""
     avail = device_memory(devices)
-    if avail is None:
+    if avail is None or worlds * _WORLD_BYTES_BOUND <= 0.9 * avail:  # clearly fits: no need to trace the state
         return
     need = worlds * world_bytes(rollout) * WORLD_MEMORY_FACTOR
     if need > 0.9 * avail:
