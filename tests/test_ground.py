@@ -271,3 +271,34 @@ def test_worlds_with_different_terrains_match_each_alone():
         alone = world(raw, scn_mod.repeat(scns[k], 4))
         assert float(alone.distance[0]) == float(dist[k]) and bool(alone.fell[0]) == bool(batch.fell[k])
         assert int(alone.steps[0]) == int(batch.steps[k])
+
+
+def test_hip_load_sensor_sees_the_paper_ground(paper_body):
+    """Quiet standing: the hip-load sensor (rne_postconstraint, spec §1.4) reads about 0.5 per leg with the
+    ground's wrenches in xfrc_applied as the rollout writes them, the stance flags are set and each foot
+    carries half the weight."""
+    from mujoco import mjx
+
+    from reflexjax.body import PHI_STANDING, generalized_force, joint_angles
+    from reflexjax.sensors import read_sensors
+
+    body, m = paper_body, paper_body.mjx_model
+    phi0 = jnp.asarray(PHI_STANDING, jnp.float32)
+    feet = jnp.asarray(body.points.foot_ids)
+
+    def step(carry, _):
+        d, g = carry
+        phi, dphi = joint_angles(body, d.qpos, d.qvel)
+        d = mjx.forward(m, d.replace(qfrc_applied=generalized_force(body, -400.0 * (phi - phi0) - 4.0 * dphi),
+                                     xfrc_applied=jnp.zeros_like(d.xfrc_applied)))
+        qacc, g, wrench = gr.contact_step(body.settings.ground, body.points, m, d, g, FLAT)
+        d = mjx.euler(m, d.replace(qacc=qacc, xfrc_applied=d.xfrc_applied.at[feet].add(wrench)))
+        return (d, g), None
+
+    q0, v0 = _standing(body)
+    d0 = mjx.make_data(m).replace(qpos=jnp.asarray(q0), qvel=jnp.asarray(v0))
+    d, g = jax.jit(lambda d: jax.lax.scan(step, (d, gr.init_state()), None, length=200)[0])(d0)
+    s = read_sensors(body, d, True, g)
+    np.testing.assert_allclose(np.asarray(s.load), 0.5, atol=0.02)  # (W − 2 leg weights)/2 over m_HAT g ≈ 0.5
+    np.testing.assert_allclose(np.asarray(s.contact), 1.0)
+    np.testing.assert_allclose(np.asarray(s.grf[:, 2]), W / 2, rtol=0.01)
