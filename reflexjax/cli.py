@@ -333,11 +333,17 @@ def build_parser() -> argparse.ArgumentParser:
     return p
 
 
+_DONE: list[int] = []  # the exit status, once the command has finished and flushed its output
+
+
 def _on_signal(signum: int, _frame) -> None:
-    """Outside an optimisation loop (which stops at a generation's end): say so and exit at once."""
+    """Outside an optimisation loop (which stops at a generation's end): say so and exit at once; after the
+    command has finished, exit with its status."""
     import os
     import signal
 
+    if _DONE:
+        os._exit(_DONE[0])
     try:
         name = signal.Signals(signum).name
         os.write(2, f"reflexjax: {name}: stopped (a run continues with --resume from its last checkpoint)\n".encode())
@@ -373,11 +379,33 @@ def _file_system_error(e: OSError) -> str | None:
 
 def main(argv: list[str] | None = None) -> int:
     import reflexjax  # noqa: F401  (silences MJX's import message)
-    from reflexjax.errors import UserError
 
     parser = build_parser()
     a = parser.parse_args(argv)
     old = _install_signals()
+    rc = 1
+    try:
+        rc = _run(a)
+        return rc
+    finally:
+        if argv is None:  # the process ends now: a late signal exits with this status, output flushed
+            for f in (sys.stdout, sys.stderr):
+                try:
+                    f.flush()
+                except (OSError, ValueError):
+                    pass
+            _DONE.append(rc)
+        else:  # in-process (tests): the caller's handlers back
+            import signal
+
+            for s, h in old.items():
+                signal.signal(s, h)
+
+
+def _run(a: argparse.Namespace) -> int:
+    """The command's exit status; every user error one line on stderr (2)."""
+    from reflexjax.errors import UserError
+
     try:
         fn = getattr(a, "fn", None) or a.func
         return int(fn(a) or 0)
@@ -403,11 +431,6 @@ def main(argv: list[str] | None = None) -> int:
         print("reflexjax: error: out of device memory (lower [optimizer] population or [evaluation] scenarios): "
               + str(e).strip().splitlines()[0][:200], file=sys.stderr)
         return 2
-    finally:
-        import signal
-
-        for s, h in old.items():
-            signal.signal(s, h)
 
 
 if __name__ == "__main__":

@@ -268,18 +268,21 @@ class Optimizer:
         g = host["generation"]
         target = (d / f"gen_{g:06d}").resolve()
         tmp = target.with_name(target.name + ".tmp")
+        quiet = _Quiet()
         try:
             d.mkdir(parents=True, exist_ok=True)
             for junk in [*d.glob("gen_*.tmp"), *d.glob("gen_*.del")]:  # left by a crash
                 shutil.rmtree(junk, ignore_errors=True)
-            ckptr = ocp.StandardCheckpointer()
-            ckptr.save(tmp / "state", jax.tree.map(np.asarray, state))
-            ckptr.wait_until_finished()
+            with quiet:
+                ckptr = ocp.StandardCheckpointer()
+                ckptr.save(tmp / "state", jax.tree.map(np.asarray, state))
+                ckptr.wait_until_finished()
             (tmp / "host.json").write_text(json.dumps(host))
             if target.exists():  # the same generation saved again (a resumed run): swap, never a gap
                 target.rename(target.with_name(target.name + ".del"))
             tmp.rename(target)
         except Exception as err:  # noqa: BLE001 - orbax wraps OSError in its own types
+            quiet.keep()  # orbax's background threads go on reporting the failure: not on the user's terminal
             shutil.rmtree(tmp, ignore_errors=True)
             last = self.latest_checkpoint()
             keep = f"the checkpoint of generation {int(last.name[4:])} is intact" if last else "no checkpoint yet"
@@ -681,6 +684,33 @@ class Optimizer:
 # sections and keys of the config that do not change what a cost value means (resume may change them)
 _NOT_OBJECTIVE = {"run", "optimizer"}
 _NOT_OBJECTIVE_KEYS = {("controller", "init_params"), ("body", "muscle_unroll")}
+
+
+class _Quiet:
+    """Silence orbax's own reports (absl log records, exceptions of its background threads) while it saves;
+    :meth:`keep` leaves them silenced after a failed save, which the caller reports in one line."""
+
+    def __init__(self) -> None:
+        self._kept = False
+
+    def __enter__(self) -> _Quiet:
+        import logging
+
+        self._log = logging.getLogger("absl")
+        self._level = self._log.level
+        self._log.setLevel(logging.CRITICAL)
+        self._hooks = (sys.unraisablehook, threading.excepthook)
+        sys.unraisablehook = lambda *_: None
+        threading.excepthook = lambda *_: None
+        return self
+
+    def __exit__(self, exc_type, *_: Any) -> None:
+        if exc_type is None and not self._kept:
+            self._log.setLevel(self._level)
+            sys.unraisablehook, threading.excepthook = self._hooks
+
+    def keep(self) -> None:
+        self._kept = True
 
 
 class Interrupted(Exception):

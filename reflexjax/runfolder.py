@@ -58,9 +58,9 @@ class FolderError(UserError):
 def ensure_dir(path: str | Path, what: str = "output folder") -> Path:
     """Create ``path`` (and parents) and check that files can be created in it."""
     p = Path(path)
-    if p.exists() and not p.is_dir():
-        raise FolderError(f"{p}: cannot use as the {what}: it is a file")
     try:
+        if p.exists() and not p.is_dir():
+            raise FolderError(f"{p}: cannot use as the {what}: it is a file")
         p.mkdir(parents=True, exist_ok=True)
     except OSError as err:
         raise FolderError(f"{p}: cannot create the {what} ({reason(err)})") from None
@@ -76,11 +76,11 @@ def ensure_dir(path: str | Path, what: str = "output folder") -> Path:
 def check_file_target(path: str | Path, what: str = "output file") -> Path:
     """Check that ``path`` can be written (its folder created and writable; the path itself not a folder)."""
     p = Path(path)
-    if p.is_dir():
-        raise FolderError(f"{p}: cannot write the {what}: it is a folder")
-    ensure_dir(p.parent if str(p.parent) else Path("."), "output folder")
     if len(p.name.encode()) > 255:
         raise FolderError(f"{p}: cannot write the {what} (file name too long)")
+    ensure_dir(p.parent, "output folder")
+    if p.is_dir():
+        raise FolderError(f"{p}: cannot write the {what}: it is a folder")
     return p
 
 
