@@ -768,21 +768,27 @@ class StopRequest:
 def objective_changes(old_config: Path, new: dict[str, Any]) -> list[str]:
     """``section.key`` entries whose values differ between a run's recorded ``config.json`` and ``new``,
     among those that define the objective (all but [run], [optimizer], the start vector and pure
-    performance knobs). Empty when nothing changed or no record exists."""
+    performance knobs); a key the record lacks counts as its default. Empty when nothing changed or no
+    record exists."""
     try:
         old = json.loads(old_config.read_text())
     except (OSError, ValueError):
         return []
     new = json.loads(json.dumps(new))  # tuples -> lists, as recorded
+    if not isinstance(old, dict):
+        return []
+    default = json.loads(json.dumps(Config().to_dict()))
     out = []
     for sec in sorted(set(old) | set(new)):
         if sec in _NOT_OBJECTIVE:
             continue
-        a, b = old.get(sec) or {}, new.get(sec) or {}
+        a, b = old.get(sec, default.get(sec)) or {}, new.get(sec) or {}
         if not isinstance(a, dict) or not isinstance(b, dict):
             if a != b:
                 out.append(sec)
             continue
+        # a key the record lacks (added to reflexjax since) had its default value then
+        a = {**(default.get(sec) or {}), **a}
         out += [f"{sec}.{k}" for k in sorted(set(a) | set(b))
                 if (sec, k) not in _NOT_OBJECTIVE_KEYS and a.get(k) != b.get(k)]
     return out

@@ -457,3 +457,16 @@ def _holds_lock(out: Path, pid: int) -> bool:
         return json.loads((out / rf.LOCK_NAME).read_text()).get("pid") == pid
     except (OSError, ValueError):
         return False
+
+
+def test_a_key_the_record_lacks_counts_as_its_default(smoke_cfg, tmp_path):
+    """A run recorded before a config key existed resumes without a spurious objective change."""
+    from reflexjax.config import override
+    from reflexjax.optimize import objective_changes
+
+    rec = smoke_cfg.to_dict()
+    del rec["evaluation"]["min_distance"], rec["terrain"]
+    (tmp_path / "config.json").write_text(json.dumps(rec))
+    assert objective_changes(tmp_path / "config.json", smoke_cfg.to_dict()) == []
+    changed = override(smoke_cfg, "evaluation", min_distance=5.0).to_dict()
+    assert objective_changes(tmp_path / "config.json", changed) == ["evaluation.min_distance"]
