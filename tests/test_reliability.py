@@ -470,3 +470,15 @@ def test_a_key_the_record_lacks_counts_as_its_default(smoke_cfg, tmp_path):
     assert objective_changes(tmp_path / "config.json", smoke_cfg.to_dict()) == []
     changed = override(smoke_cfg, "evaluation", min_distance=5.0).to_dict()
     assert objective_changes(tmp_path / "config.json", changed) == ["evaluation.min_distance"]
+
+
+def test_sweep_overwrite_moves_each_old_run_aside(tmp_path, smoke_cfg):
+    from reflexjax.sweep import SweepRun, claim_folders
+
+    (tmp_path / "out" / "a").mkdir(parents=True)
+    (tmp_path / "out" / "a" / "log.jsonl").write_text('{"generation": 1}\n')
+    runs = [SweepRun("a", smoke_cfg, 2), SweepRun("b", smoke_cfg, 2)]
+    with pytest.raises(UserError, match="holds a run"):
+        claim_folders(runs, tmp_path / "out")
+    claim_folders(runs, tmp_path / "out", overwrite=True).release()
+    assert (tmp_path / "out" / "a.old-1" / "log.jsonl").is_file() and rf.run_files(tmp_path / "out" / "a") == []
