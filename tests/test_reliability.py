@@ -405,27 +405,42 @@ def test_signal_during_final_selection_defers_it(reference, copy_of, smoke_cfg, 
 
 # -- fault injection ---------------------------------------------------------------------------------------------------
 def test_kill_9_at_random_moments_then_resume_gives_the_uninterrupted_result(reference, tmp_path):
-    """kill -9 at 5 seeded random moments of a smoke run (the first run, then each resume), two SIGTERMs
-    0.3 s apart at a random moment of the next resume, and a last resume: the same log, best_params.json and
-    summary as the uninterrupted run. While a run holds the folder, a second `optimize` on it exits 2 naming it."""
+    """kill -9 at 5 seeded random moments of a smoke run (the first run, then each resume; two of them shortly
+    after a generation is logged), two SIGTERMs 0.3 s apart at a random moment of the next resume, and a last
+    resume: the same log, best_params.json and summary as the uninterrupted run. While a run holds the folder,
+    a second `optimize` on it exits 2 naming it."""
     ref, wall, _ = reference
     wall += 10  # a process's start: imports, the body
     out = tmp_path / "run"
     rng = random.Random(24)
     busy_checked = False
-    for k in range(6):
+    n_gens = len(_log(ref))
+    kills = k = 0
+    while kills < 6 and k < 12:  # 5 kills -9, then the two SIGTERMs (a process that ends first does not count)
+        n_logged = len(rf.read_log(out / "log.jsonl")[0])
         p = _popen("optimize", str(SMOKE), "--out", str(out), *(["--resume"] if k else []))
         t_start = time.perf_counter()
-        t_stop = t_start + rng.uniform(0.5, 0.6 * wall)
+        # (the SIGTERMs after Python's first 5 s: until reflexjax.cli is loaded, a signal takes its default
+        # action, before anything is written)
+        t_stop = t_start + rng.uniform(0.5 if kills < 5 else 5.0, 0.6 * wall)
+        # kills 2 and 4: a random moment within 6 s of the process's first new log line (its generation's
+        # checkpoint, the next generation, the final selection), while generations remain
+        after_log = rng.uniform(0.0, 6.0) if kills in (1, 3) and n_logged < n_gens else None
+        if after_log is not None:
+            t_stop = t_start + wall
+        k += 1
         while time.perf_counter() < t_stop and p.poll() is None:
+            if after_log is not None and len(rf.read_log(out / "log.jsonl")[0]) > n_logged:
+                t_stop, after_log = time.perf_counter() + after_log, None
             if not busy_checked and t_stop - time.perf_counter() > 2 and _holds_lock(out, p.pid):
                 _one_line_exit_2(call_cli("optimize", str(SMOKE), "--out", str(out)), f"pid {p.pid}", "in use by")
                 busy_checked = True
             time.sleep(0.05)
-        if k < 5:
+        if kills < 5:
             p.kill()  # SIGKILL: no handler, no cleanup
             p.communicate()
-            print(f"kill -9 #{k + 1} at {t_stop - t_start:.1f} s (rc {p.returncode}): {_state(out)}")
+            kills += p.returncode == -signal.SIGKILL
+            print(f"kill -9 #{kills} at {t_stop - t_start:.1f} s (rc {p.returncode}): {_state(out)}")
             continue
         p.send_signal(signal.SIGTERM)
         time.sleep(0.3)
@@ -436,6 +451,8 @@ def test_kill_9_at_random_moments_then_resume_gives_the_uninterrupted_result(ref
               + " | ".join(ln for ln in err.splitlines() if ln.startswith("reflexjax:")))
         assert p.returncode in (0, 130, 143), (p.returncode, err[-3000:])  # never a crash (139) or a traceback
         assert "Traceback" not in err and (p.returncode == 0 or "reflexjax: SIGTERM" in err), err[-3000:]
+        kills += 1
+    assert kills == 6
     r = run_cli("optimize", str(SMOKE), "--out", str(out), "--resume")
     print(f"last resume (rc {r.returncode}): {_state(out)}")
     assert r.returncode == 0, r.stderr[-3000:]
