@@ -65,7 +65,7 @@ def bench(contact: str, batch: int, steps: int, repeats: int, timestep: float, s
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--batches", default="16,256,4096")
-    ap.add_argument("--steps", type=int, default=400)
+    ap.add_argument("--steps", default="400", help="steps per call: one number, or one per batch size")
     ap.add_argument("--repeats", type=int, default=3)
     ap.add_argument("--timestep", type=float, default=0.0025)
     ap.add_argument("--substeps", type=int, default=5)
@@ -78,9 +78,12 @@ def main() -> int:
     info = {"device": getattr(dev, "device_kind", str(dev)), "platform": dev.platform, "jax": jax.__version__,
             "host": platform.node(), "date": time.strftime("%Y-%m-%d %H:%M:%S UTC", time.gmtime())}
     rows = []
-    for B in (int(x) for x in a.batches.split(",")):
+    batches = [int(x) for x in a.batches.split(",")]
+    steps = [int(x) for x in a.steps.split(",")]
+    steps = steps * len(batches) if len(steps) == 1 else steps
+    for B, n in zip(batches, steps, strict=True):
         for contact in a.contacts.split(","):
-            row = bench(contact, B, a.steps, a.repeats, a.timestep, a.substeps)
+            row = bench(contact, B, n, a.repeats, a.timestep, a.substeps)
             print(json.dumps(row), file=sys.stderr, flush=True)
             rows.append(row)
             if a.out:
