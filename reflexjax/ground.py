@@ -108,11 +108,6 @@ def height(tile_x: jax.Array, tile_h: jax.Array, obs_pos: jax.Array, obs_size: j
     return h
 
 
-def normal(xy: jax.Array) -> jax.Array:
-    """Ground normal (…, 3) under ``xy``: every terrain here is flat between its edges."""
-    return jnp.broadcast_to(jnp.asarray([0.0, 0.0, 1.0], xy.dtype), (*xy.shape[:-1], 3))
-
-
 # --- force laws (per point, explicit form) ------------------------------------------------------------------
 
 
