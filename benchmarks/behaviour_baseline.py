@@ -46,16 +46,24 @@ def main() -> None:
     summ = sw.world(jnp.concatenate(raws), jax.tree.map(lambda *x: jnp.concatenate(x), *scns))
     jax.block_until_ready(summ)
     wall = time.perf_counter() - t0
-    out = {"params": a.params, "device": device_name(), "date": time.strftime("%Y-%m-%d"),
-           "wall_s_incl_compile": wall, "worlds": len(runs), "behaviours": {}}
+    out = {
+        "params": a.params,
+        "device": device_name(),
+        "date": time.strftime("%Y-%m-%d"),
+        "wall_s_incl_compile": wall,
+        "worlds": len(runs),
+        "behaviours": {},
+    }
     for k, (r, o) in enumerate(zip(runs, sw.opts, strict=True)):
         s = jax.tree.map(lambda x, k=k: np.asarray(x)[k], summ)
         e = o.cfg.evaluation
         out["behaviours"][r.name] = {"terrain": r.cfg.terrain.kind, **summary_dict(s, e.v_tgt, e.cost, e.yaw_weight)}
     Path(a.out).write_text(json.dumps(out, indent=2))
     for name, b in out["behaviours"].items():
-        print(f"{name:>20}: fell {b['fell']} at {b['fall_time_s']} s, {b['distance_m']:.1f} m, "
-              f"steady {b['steady']}, {b['speed_mps']:.2f} m/s")
+        print(
+            f"{name:>20}: fell {b['fell']} at {b['fall_time_s']} s, {b['distance_m']:.1f} m, "
+            f"steady {b['steady']}, {b['speed_mps']:.2f} m/s"
+        )
 
 
 if __name__ == "__main__":

@@ -57,9 +57,18 @@ def bench(contact: str, batch: int, steps: int, repeats: int, timestep: float, s
         alive, _ = jax.block_until_ready(run(st0))
         times.append(time.perf_counter() - t0)
     med = statistics.median(times)
-    return {"contact": contact, "batch": batch, "steps": steps, "timestep_s": timestep, "muscle_substeps": substeps,
-            "ms_per_step": 1e3 * med / steps, "world_steps_per_s": batch * steps / med,
-            "compile_and_first_s": compile_s, "alive_at_end": int(alive.sum()), "repeats": repeats}
+    return {
+        "contact": contact,
+        "batch": batch,
+        "steps": steps,
+        "timestep_s": timestep,
+        "muscle_substeps": substeps,
+        "ms_per_step": 1e3 * med / steps,
+        "world_steps_per_s": batch * steps / med,
+        "compile_and_first_s": compile_s,
+        "alive_at_end": int(alive.sum()),
+        "repeats": repeats,
+    }
 
 
 def main() -> int:
@@ -75,8 +84,13 @@ def main() -> int:
     import jax
 
     dev = jax.devices()[0]
-    info = {"device": getattr(dev, "device_kind", str(dev)), "platform": dev.platform, "jax": jax.__version__,
-            "host": platform.node(), "date": time.strftime("%Y-%m-%d %H:%M:%S UTC", time.gmtime())}
+    info = {
+        "device": getattr(dev, "device_kind", str(dev)),
+        "platform": dev.platform,
+        "jax": jax.__version__,
+        "host": platform.node(),
+        "date": time.strftime("%Y-%m-%d %H:%M:%S UTC", time.gmtime()),
+    }
     rows = []
     batches = [int(x) for x in a.batches.split(",")]
     steps = [int(x) for x in a.steps.split(",")]
@@ -88,16 +102,20 @@ def main() -> int:
             rows.append(row)
             if a.out:
                 Path(a.out).write_text(json.dumps({"info": info, "rows": rows}, indent=1))
-    print(f"\n{info['device']} ({info['platform']}), jax {info['jax']}, {info['date']}: "
-          f"{a.timestep * 1e3:g} ms step, {a.substeps} muscle sub-steps, {a.steps} steps, median of {a.repeats}\n")
+    print(
+        f"\n{info['device']} ({info['platform']}), jax {info['jax']}, {info['date']}: "
+        f"{a.timestep * 1e3:g} ms step, {a.substeps} muscle sub-steps, {a.steps} steps, median of {a.repeats}\n"
+    )
     print("| batch | MuJoCo contact (ms/step) | paper ground (ms/step) | speed-up |")
     print("|---:|---:|---:|---:|")
     by = {(r["contact"], r["batch"]): r for r in rows}
     for B in sorted({r["batch"] for r in rows}):
         mj, pa = by.get(("mujoco", B)), by.get(("paper", B))
         if mj and pa:
-            print(f"| {B} | {mj['ms_per_step']:.3f} | {pa['ms_per_step']:.3f} | "
-                  f"{mj['ms_per_step'] / pa['ms_per_step']:.2f}× |")
+            print(
+                f"| {B} | {mj['ms_per_step']:.3f} | {pa['ms_per_step']:.3f} | "
+                f"{mj['ms_per_step'] / pa['ms_per_step']:.2f}× |"
+            )
     return 0
 
 

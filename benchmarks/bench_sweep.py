@@ -40,23 +40,44 @@ def main() -> None:
     runs, _ = load_sweep(a.sweep)
     keep = a.runs.split(",")
     runs = [r for r in runs if r.name in keep]
-    runs = [dataclasses.replace(r, generations=a.generations + 1, cfg=override(override(
-        r.cfg, "optimizer", population=a.population, checkpoint_every=1000), "evaluation", duration=a.duration))
-        for r in runs]
-    res = {"device": device_name(), "runs": [r.name for r in runs], "population": a.population,
-           "duration_s": a.duration, "generations_timed": a.generations, "date": time.strftime("%Y-%m-%d")}
+    runs = [
+        dataclasses.replace(
+            r,
+            generations=a.generations + 1,
+            cfg=override(
+                override(r.cfg, "optimizer", population=a.population, checkpoint_every=1000),
+                "evaluation",
+                duration=a.duration,
+            ),
+        )
+        for r in runs
+    ]
+    res = {
+        "device": device_name(),
+        "runs": [r.name for r in runs],
+        "population": a.population,
+        "duration_s": a.duration,
+        "generations_timed": a.generations,
+        "date": time.strftime("%Y-%m-%d"),
+    }
     with tempfile.TemporaryDirectory() as tmp:
         sw = Sweep(runs, Path(tmp) / "sweep")
         walls = _time_sweep(sw)
-        res["sweep"] = {"compile_and_first_s": walls[0], "median_generation_s": float(np.median(walls[1:])),
-                        "generation_walls_s": walls,
-                        "worlds": sum(r.cfg.optimizer.population * r.cfg.evaluation.scenarios for r in runs)}
+        res["sweep"] = {
+            "compile_and_first_s": walls[0],
+            "median_generation_s": float(np.median(walls[1:])),
+            "generation_walls_s": walls,
+            "worlds": sum(r.cfg.optimizer.population * r.cfg.evaluation.scenarios for r in runs),
+        }
         alone = {}
         for r in runs:
             opt = Optimizer(r.cfg, Path(tmp) / r.name)
             w = _time_single(opt, a.generations + 1)
-            alone[r.name] = {"compile_and_first_s": w[0], "median_generation_s": float(np.median(w[1:])),
-                             "generation_walls_s": w}
+            alone[r.name] = {
+                "compile_and_first_s": w[0],
+                "median_generation_s": float(np.median(w[1:])),
+                "generation_walls_s": w,
+            }
         res["one_after_another"] = alone
     seq = sum(v["median_generation_s"] for v in alone.values())
     res["sequential_generation_s"] = seq

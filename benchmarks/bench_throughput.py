@@ -76,10 +76,17 @@ def _bench_batch(ro, body, raw0, B: int, n_steps: int, repeats: int) -> dict:
     c_bare = time.perf_counter() - t0
     tf = _median_time(lambda: jax.block_until_ready(full(st0)), repeats)
     tb = _median_time(lambda: jax.block_until_ready(bare(d0)), repeats)
-    return {"batch": B, "n_steps": n_steps, "full_ms_per_step": 1e3 * tf / n_steps,
-            "bare_ms_per_step": 1e3 * tb / n_steps, "full_world_steps_per_s": B * n_steps / tf,
-            "bare_world_steps_per_s": B * n_steps / tb, "full_over_bare": tf / tb, "compile_full_s": c_full,
-            "compile_bare_s": c_bare}
+    return {
+        "batch": B,
+        "n_steps": n_steps,
+        "full_ms_per_step": 1e3 * tf / n_steps,
+        "bare_ms_per_step": 1e3 * tb / n_steps,
+        "full_world_steps_per_s": B * n_steps / tf,
+        "bare_world_steps_per_s": B * n_steps / tb,
+        "full_over_bare": tf / tb,
+        "compile_full_s": c_full,
+        "compile_bare_s": c_bare,
+    }
 
 
 def bench_c_mujoco(timestep: float, n_steps: int = 20000) -> dict:
@@ -113,9 +120,11 @@ def bench_generation(timestep: float, substeps: int, pops: list[int], duration: 
     for pop in pops:
         cfg = Config()
         cfg = dataclasses.replace(
-            cfg, body=dataclasses.replace(cfg.body, timestep=timestep, muscle_substeps=substeps),
+            cfg,
+            body=dataclasses.replace(cfg.body, timestep=timestep, muscle_substeps=substeps),
             evaluation=dataclasses.replace(cfg.evaluation, duration=duration, chunk=duration),
-            optimizer=OptCfg(population=pop, generations=1))
+            optimizer=OptCfg(population=pop, generations=1),
+        )
         opt = Optimizer(cfg, Path("/tmp/reflexjax_bench"))
         _, _, gen = opt.gen_fn(pop)
         state = opt.init_state(pop, 0, opt.x0)
@@ -131,8 +140,14 @@ def bench_generation(timestep: float, substeps: int, pops: list[int], duration: 
             times.append(time.perf_counter() - t0)
         steps = int(round(duration / timestep))
         med = statistics.median(times)
-        row = {"population": pop, "duration_s": duration, "timestep": timestep, "generation_wall_s": med,
-               "first_call_s": comp, "world_steps_per_s": pop * steps / med}
+        row = {
+            "population": pop,
+            "duration_s": duration,
+            "timestep": timestep,
+            "generation_wall_s": med,
+            "first_call_s": comp,
+            "world_steps_per_s": pop * steps / med,
+        }
         print(json.dumps(row), flush=True)
         rows.append(row)
     return rows
@@ -156,14 +171,20 @@ def main() -> None:
     if a.device == "cpu":
         jax.config.update("jax_platforms", "cpu")
     dev = jax.devices()[0]
-    res = {"date": time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime()), "device": f"{dev.platform}:{dev.device_kind}",
-           "jax": jax.__version__, "python": platform.python_version(), "args": vars(a)}
+    res = {
+        "date": time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime()),
+        "device": f"{dev.platform}:{dev.device_kind}",
+        "jax": jax.__version__,
+        "python": platform.python_version(),
+        "args": vars(a),
+    }
     res["steps"] = bench_steps(a.timestep, a.substeps, [int(b) for b in a.batches.split(",") if b], a.steps, a.repeats)
     if not a.no_c:
         res["c_mujoco"] = bench_c_mujoco(a.timestep)
     if a.pops:
-        res["generation"] = bench_generation(a.timestep, a.substeps, [int(p) for p in a.pops.split(",")],
-                                             a.gen_duration, a.repeats)
+        res["generation"] = bench_generation(
+            a.timestep, a.substeps, [int(p) for p in a.pops.split(",")], a.gen_duration, a.repeats
+        )
     Path(a.out).parent.mkdir(parents=True, exist_ok=True)
     Path(a.out).write_text(json.dumps(res, indent=2))
     print(f"wrote {a.out}")

@@ -33,8 +33,11 @@ def main() -> None:
     ap.add_argument("--batch", type=int, default=64)
     ap.add_argument("--duration", type=float, default=2.0)
     ap.add_argument("--unroll", default="1,25")
-    ap.add_argument("--substeps", help="comma-separated muscle_substeps to time as well (timing reference only: the "
-                    "shipped gaits use the config's value)")
+    ap.add_argument(
+        "--substeps",
+        help="comma-separated muscle_substeps to time as well (timing reference only: the "
+        "shipped gaits use the config's value)",
+    )
     ap.add_argument("--out")
     a = ap.parse_args()
     cfg = override(load_config(a.config), "evaluation", duration=a.duration)
@@ -57,13 +60,28 @@ def main() -> None:
             walls.append(time.perf_counter() - t0)
         w = float(np.median(walls))
         steps = int(np.asarray(s.steps_executed)[0])
-        rows.append({"muscle_substeps": n, "unroll": u, "compile_and_first_s": first, "median_s": w,
-                     "ms_per_step": 1e3 * w / steps,
-                     "world_steps_per_s": a.batch * steps / w, "distance_world0": float(np.asarray(s.distance)[0]),
-                     "fell_world0": bool(np.asarray(s.fell)[0])})
+        rows.append(
+            {
+                "muscle_substeps": n,
+                "unroll": u,
+                "compile_and_first_s": first,
+                "median_s": w,
+                "ms_per_step": 1e3 * w / steps,
+                "world_steps_per_s": a.batch * steps / w,
+                "distance_world0": float(np.asarray(s.distance)[0]),
+                "fell_world0": bool(np.asarray(s.fell)[0]),
+            }
+        )
         print(json.dumps(rows[-1]), flush=True)
-    res = {"device": device_name(), "config": a.config, "batch": a.batch, "duration_s": a.duration,
-           "muscle_substeps": cfg.body.muscle_substeps, "date": time.strftime("%Y-%m-%d"), "rows": rows}
+    res = {
+        "device": device_name(),
+        "config": a.config,
+        "batch": a.batch,
+        "duration_s": a.duration,
+        "muscle_substeps": cfg.body.muscle_substeps,
+        "date": time.strftime("%Y-%m-%d"),
+        "rows": rows,
+    }
     if a.out:
         Path(a.out).write_text(json.dumps(res, indent=2))
 

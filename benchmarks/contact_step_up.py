@@ -38,8 +38,13 @@ def mujoco_step_up(m: float, dampratio: float, step: float, dt: float) -> dict[s
         f.append(fr[0])
         z.append(float(d.qpos[0]))
         v.append(float(d.qvel[0]))
-    return {"static_pen_mm": -1e3 * rest, "peak_N": max(f), "rise_mps": max(v),
-            "above_mm": 1e3 * (max(z) - step), "end_mm": 1e3 * (z[-1] - step)}
+    return {
+        "static_pen_mm": -1e3 * rest,
+        "peak_N": max(f),
+        "rise_mps": max(v),
+        "above_mm": 1e3 * (max(z) - step),
+        "end_mm": 1e3 * (z[-1] - step),
+    }
 
 
 def paper_step_up(m: float, step: float, h: float = 1e-5) -> dict[str, float]:
@@ -52,8 +57,13 @@ def paper_step_up(m: float, step: float, h: float = 1e-5) -> dict[str, float]:
         v += h * (f / m - G)
         z += h * v
         fmax, zmax, vmax = max(fmax, f), max(zmax, z), max(vmax, v)
-    return {"static_pen_mm": -1e3 * rest, "peak_N": fmax, "rise_mps": vmax, "above_mm": 1e3 * (zmax - step),
-            "end_mm": 1e3 * (z - step)}
+    return {
+        "static_pen_mm": -1e3 * rest,
+        "peak_N": fmax,
+        "rise_mps": vmax,
+        "above_mm": 1e3 * (zmax - step),
+        "end_mm": 1e3 * (z - step),
+    }
 
 
 PAPER_XML = """<mujoco><option timestep="{dt}" integrator="Euler"><flag eulerdamp="disable" contact="disable"
@@ -77,9 +87,12 @@ def point_on_ground(m: float, dt: float, axes: str = "z", params=None):
     joints = "".join(f'<joint type="slide" axis="{" ".join("1" if a == c else "0" for c in "xyz")}"/>' for a in axes)
     model = mujoco.MjModel.from_xml_string(PAPER_XML.format(dt=dt, m=4 * m, joints=joints))
     mx = mjx.put_model(model)
-    ps = gr.PointSet(local=np.zeros((2, 4, 3), np.float32) - np.asarray([0, 0, 0.01], np.float32),
-                     foot_ids=np.asarray([1, 2], np.int32),
-                     dof_mask=np.asarray([[True] * len(axes), [False] * len(axes)]), root_id=1)
+    ps = gr.PointSet(
+        local=np.zeros((2, 4, 3), np.float32) - np.asarray([0, 0, 0.01], np.float32),
+        foot_ids=np.asarray([1, 2], np.int32),
+        dof_mask=np.asarray([[True] * len(axes), [False] * len(axes)]),
+        root_id=1,
+    )
     p = params or gr.GroundParams()
 
     def step_fn(carry, hp):
@@ -108,8 +121,13 @@ def ground_step_up(m: float, step: float, dt: float) -> dict[str, float]:
     z, v, f = np.asarray(qpos[:, -1]), np.asarray(qvel[:, -1]), np.asarray(f[:, 2]) / 4
     rest = float(z[n_rest - 1])  # point height at rest on the old surface (its top at 0)
     z, v, f = z[n_rest:], v[n_rest:], f[n_rest:]
-    return {"static_pen_mm": -1e3 * rest, "peak_N": float(f.max()), "rise_mps": float(v.max()),
-            "above_mm": 1e3 * (float(z.max()) - step), "end_mm": 1e3 * (float(z[-1]) - step)}
+    return {
+        "static_pen_mm": -1e3 * rest,
+        "peak_N": float(f.max()),
+        "rise_mps": float(v.max()),
+        "above_mm": 1e3 * (float(z.max()) - step),
+        "end_mm": 1e3 * (float(z[-1]) - step),
+    }
 
 
 def main() -> None:
@@ -124,8 +142,10 @@ def main() -> None:
     rows.append(("paper spring, 0.01 ms", paper_step_up(a.mass, a.step)))
     rows.append((f"reflexjax.ground, {a.dt * 1e3:g} ms", ground_step_up(a.mass, a.step, a.dt)))
     for name, r in rows:
-        print(f"{name:<22} {r['static_pen_mm']:>13.2f} {r['peak_N']:>8.0f} {r['rise_mps']:>9.2f} "
-              f"{r['above_mm']:>8.1f} {r['end_mm']:>12.1f}")
+        print(
+            f"{name:<22} {r['static_pen_mm']:>13.2f} {r['peak_N']:>8.0f} {r['rise_mps']:>9.2f} "
+            f"{r['above_mm']:>8.1f} {r['end_mm']:>12.1f}"
+        )
     print("(the paper's spring rises at most at v_max = 0.03 m/s by construction)")
 
 

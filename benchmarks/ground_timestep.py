@@ -103,28 +103,37 @@ def main() -> int:
         dz = _on(drop[ref]["t"], drop[dt]["t"], drop[dt]["z"])[:, 0] - drop[ref]["z"]
         wc = _on(walk[ref]["t"], walk[dt]["t"], walk[dt]["com"]) - walk[ref]["com"]
         wf = _on(walk[ref]["t"], walk[dt]["t"], walk[dt]["fz"])[:, 0] - walk[ref]["fz"]
-        rows.append({
-            "dt_ms": dt * 1e3,
-            "drop_rms_mm": 1e3 * float(np.sqrt(np.mean(dz ** 2))), "drop_max_mm": 1e3 * float(np.abs(dz).max()),
-            "drop_peak_fz_N": float(drop[dt]["fz"].max()),
-            "stance_mean_depth_mm": 1e3 * float(stance[dt]["depth"][-1]) / 8,
-            "stance_fz_N": float(stance[dt]["fz"][-1]),
-            "walk_com_rms_mm": 1e3 * float(np.sqrt(np.mean(np.sum(wc ** 2, -1)))),
-            "walk_com_max_mm": 1e3 * float(np.linalg.norm(wc, axis=-1).max()),
-            "walk_fz_rms_N": float(np.sqrt(np.mean(wf ** 2))), "walk_first_td_R_s": walk[dt]["td_R"],
-        })
+        rows.append(
+            {
+                "dt_ms": dt * 1e3,
+                "drop_rms_mm": 1e3 * float(np.sqrt(np.mean(dz**2))),
+                "drop_max_mm": 1e3 * float(np.abs(dz).max()),
+                "drop_peak_fz_N": float(drop[dt]["fz"].max()),
+                "stance_mean_depth_mm": 1e3 * float(stance[dt]["depth"][-1]) / 8,
+                "stance_fz_N": float(stance[dt]["fz"][-1]),
+                "walk_com_rms_mm": 1e3 * float(np.sqrt(np.mean(np.sum(wc**2, -1)))),
+                "walk_com_max_mm": 1e3 * float(np.linalg.norm(wc, axis=-1).max()),
+                "walk_fz_rms_N": float(np.sqrt(np.mean(wf**2))),
+                "walk_first_td_R_s": walk[dt]["td_R"],
+            }
+        )
         print(json.dumps(rows[-1]), file=sys.stderr, flush=True)
     print(f"\nreflexjax.ground time-step study (reference {ref * 1e3:g} ms; CPU, {time.time() - t0:.0f} s)\n")
-    print("| dt (ms) | drop: z RMS / max err (mm) | drop: peak F_z (N) | stance: mean δ (mm), F_z (N) | "
-          "walk 1 s: CoM RMS / max err (mm) | walk: F_z RMS err (N) | walk: 1st R touch-down (s) |")
+    print(
+        "| dt (ms) | drop: z RMS / max err (mm) | drop: peak F_z (N) | stance: mean δ (mm), F_z (N) | "
+        "walk 1 s: CoM RMS / max err (mm) | walk: F_z RMS err (N) | walk: 1st R touch-down (s) |"
+    )
     print("|---:|---:|---:|---:|---:|---:|---:|")
     for r in rows:
-        print(f"| {r['dt_ms']:g} | {r['drop_rms_mm']:.2f} / {r['drop_max_mm']:.2f} | {r['drop_peak_fz_N']:.0f} | "
-              f"{r['stance_mean_depth_mm']:.3f}, {r['stance_fz_N']:.1f} | {r['walk_com_rms_mm']:.2f} / "
-              f"{r['walk_com_max_mm']:.2f} | {r['walk_fz_rms_N']:.1f} | {r['walk_first_td_R_s']:.4f} |")
+        print(
+            f"| {r['dt_ms']:g} | {r['drop_rms_mm']:.2f} / {r['drop_max_mm']:.2f} | {r['drop_peak_fz_N']:.0f} | "
+            f"{r['stance_mean_depth_mm']:.3f}, {r['stance_fz_N']:.1f} | {r['walk_com_rms_mm']:.2f} / "
+            f"{r['walk_com_max_mm']:.2f} | {r['walk_fz_rms_N']:.1f} | {r['walk_first_td_R_s']:.4f} |"
+        )
     if a.out:
-        Path(a.out).write_text(json.dumps({"reference_dt_ms": ref * 1e3, "muscle_substep_ms": MUSCLE_DT * 1e3,
-                                           "rows": rows}, indent=1))
+        Path(a.out).write_text(
+            json.dumps({"reference_dt_ms": ref * 1e3, "muscle_substep_ms": MUSCLE_DT * 1e3, "rows": rows}, indent=1)
+        )
     return 0
 
 

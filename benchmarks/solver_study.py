@@ -58,10 +58,16 @@ def drop(dt: float, iterations: int, timeconst: float, t_end: float = 0.12) -> d
     step = lambda dx, _: (mjx.step(mx, dx), read_sensors(body, dx).grf[:, 2].sum())
     _, fx = jax.jit(lambda dx: jax.lax.scan(step, dx, None, length=n))(dx)
     fx = np.asarray(fx)
-    return {"test": "drop", "dt_ms": dt * 1e3, "iterations": iterations, "timeconst": timeconst,
-            "peak_c_N": float(fc.max()), "peak_mjx_N": float(fx.max()),
-            "peak_err_pct": float(100 * (fx.max() - fc.max()) / fc.max()),
-            "impulse_err_pct": float(100 * (fx.sum() - fc.sum()) / fc.sum())}
+    return {
+        "test": "drop",
+        "dt_ms": dt * 1e3,
+        "iterations": iterations,
+        "timeconst": timeconst,
+        "peak_c_N": float(fc.max()),
+        "peak_mjx_N": float(fx.max()),
+        "peak_err_pct": float(100 * (fx.max() - fc.max()) / fc.max()),
+        "impulse_err_pct": float(100 * (fx.sum() - fc.sum()) / fc.sum()),
+    }
 
 
 def walk_start(dt: float, substeps: int, iterations: int, horizon: float) -> dict:
@@ -79,9 +85,16 @@ def walk_start(dt: float, substeps: int, iterations: int, horizon: float) -> dic
     t0 = time.perf_counter()
     s, tr = ro.make_trace_fn(every)(jnp.asarray(prm.default_raw(), jnp.float32))
     jax.block_until_ready(tr.com)
-    return {"dt_ms": dt * 1e3, "substeps": substeps, "iterations": iterations, "wall_s": time.perf_counter() - t0,
-            "t": np.asarray(tr.t).tolist(), "com": np.asarray(tr.com).tolist(), "phi": np.asarray(tr.phi).tolist(),
-            "fell": bool(s.fell)}
+    return {
+        "dt_ms": dt * 1e3,
+        "substeps": substeps,
+        "iterations": iterations,
+        "wall_s": time.perf_counter() - t0,
+        "t": np.asarray(tr.t).tolist(),
+        "com": np.asarray(tr.com).tolist(),
+        "phi": np.asarray(tr.phi).tolist(),
+        "fell": bool(s.fell),
+    }
 
 
 def main() -> None:
@@ -105,10 +118,18 @@ def main() -> None:
         k = [int(np.argmin(np.abs(tr - x))) for x in tc]
         com_err = np.linalg.norm(np.asarray(r["com"]) - np.asarray(ref["com"])[k], axis=-1)
         phi_err = np.degrees(np.abs(np.asarray(r["phi"]) - np.asarray(ref["phi"])[k]))
-        row = {"test": "walk_start", "dt_ms": dt * 1e3, "muscle_substeps": sub, "iterations": it,
-               "horizon_s": a.horizon, "com_err_end_cm": float(100 * com_err[-1]),
-               "com_err_max_cm": float(100 * com_err.max()), "joint_rms_deg": float(np.sqrt((phi_err ** 2).mean())),
-               "joint_max_deg": float(phi_err.max()), "fell": r["fell"]}
+        row = {
+            "test": "walk_start",
+            "dt_ms": dt * 1e3,
+            "muscle_substeps": sub,
+            "iterations": it,
+            "horizon_s": a.horizon,
+            "com_err_end_cm": float(100 * com_err[-1]),
+            "com_err_max_cm": float(100 * com_err.max()),
+            "joint_rms_deg": float(np.sqrt((phi_err**2).mean())),
+            "joint_max_deg": float(phi_err.max()),
+            "fell": r["fell"],
+        }
         print(json.dumps(row), flush=True)
         walk.append(row)
     Path(a.out).write_text(json.dumps({"drop": rows, "walk_start": walk}, indent=2))

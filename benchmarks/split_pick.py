@@ -21,17 +21,20 @@ def main(sweep_dir: str, dest: str) -> int:
         if s.get("target_generation") is None:
             continue
         rows.append((s["target_wall_s"], s["target_generation"], s["population"], summ.parent))
-        print(f"{summ.parent.name}: target at generation {s['target_generation']} (population {s['population']}),"
-              f" {s['target_wall_s']:.1f} s of generation wall time; final selection: steady {s['steady']},"
-              f" {s['speed_mps']:.3f} m/s")
+        print(
+            f"{summ.parent.name}: target at generation {s['target_generation']} (population {s['population']}),"
+            f" {s['target_wall_s']:.1f} s of generation wall time; final selection: steady {s['steady']},"
+            f" {s['speed_mps']:.3f} m/s"
+        )
     if not rows:
         print("no stage-A run has reached its target yet")
         return 1
     wall, gen, pop, d = min(rows)
     Path(dest).mkdir(parents=True, exist_ok=True)
     shutil.copy(d / "best_params.json", Path(dest) / "best_params.json")
-    (Path(dest) / "picked.json").write_text(json.dumps({"run": d.name, "population": pop, "target_generation": gen,
-                                                        "target_wall_s": wall}, indent=2))
+    (Path(dest) / "picked.json").write_text(
+        json.dumps({"run": d.name, "population": pop, "target_generation": gen, "target_wall_s": wall}, indent=2)
+    )
     print(f"stage B starts from {d.name}")
     return 0
 

@@ -43,10 +43,18 @@ PAPER_MODULES: dict[str, dict[str, tuple[str, float]]] = {
     "steady": {"M4": ("<", 0.02), "M7": ("<", 0.02), "M10": ("<", 0.02)},
     "rough": {"M4": ("=", 0.36), "M7": ("=", 1.00), "M10": ("=", 0.01)},
 }
-PAPER_STIM = ("Fig. 8 (vs Courtine et al. 2007): similar patterns to human overall; deviations for VAS and GAS in "
-              "initial stance and late swing; no human data for hip muscles; amplitude not given (§9.22)")
-_PAPER_STIM_MUSCLE = {"VAS": "deviates: init. stance, late swing", "GAS": "deviates: init. stance, late swing",
-                      "HAB": "no human data", "HAD": "no human data", "HFL": "no human data", "GLU": "no human data"}
+PAPER_STIM = (
+    "Fig. 8 (vs Courtine et al. 2007): similar patterns to human overall; deviations for VAS and GAS in "
+    "initial stance and late swing; no human data for hip muscles; amplitude not given (§9.22)"
+)
+_PAPER_STIM_MUSCLE = {
+    "VAS": "deviates: init. stance, late swing",
+    "GAS": "deviates: init. stance, late swing",
+    "HAB": "no human data",
+    "HAD": "no human data",
+    "HFL": "no human data",
+    "GLU": "no human data",
+}
 
 # --- epidural pulse (spec §9.22): amplitude = fraction × typical range of each afferent signal ----------------------
 
@@ -55,7 +63,14 @@ _PAPER_STIM_MUSCLE = {"VAS": "deviates: init. stance, late swing", "GAS": "devia
 #: of the gait it runs beside them to ranges.csv). l̃ (l_opt), ṽ (l_opt/s), F̃ (F_max), load F̂ (m_HAT g), trunk
 #: pitch θ and tilt θ_f (rad) and their rates (rad/s); one value for all 22 muscles and both legs.
 TYPICAL_RANGE: dict[str, float] = {
-    "lce": 0.3, "vce": 3.0, "F": 0.3, "load": 1.4, "theta": 0.15, "dtheta": 2.0, "theta_f": 0.07, "dtheta_f": 1.0,
+    "lce": 0.3,
+    "vce": 3.0,
+    "F": 0.3,
+    "load": 1.4,
+    "theta": 0.15,
+    "dtheta": 2.0,
+    "theta_f": 0.07,
+    "dtheta_f": 1.0,
 }
 #: afferent fields that are not sensory pathways and are never offset: contact flag, supraspinal targets, selection
 NOT_PULSED = ("stance", "alpha_tgt_s", "alpha_tgt_f", "select")
@@ -82,8 +97,16 @@ def _record_row(kind: str, st: Any, rec: tuple) -> dict[str, jax.Array]:
     if kind == "modules":
         row["contrib"] = out.contrib
     elif kind == "baseline":  # the afferent sources, to compare the typical ranges with the gait's own spans
-        row.update(lce=mout.lce_norm, vce=mout.vce_norm, F=mout.F_norm, load=sens.load, theta=sens.theta,
-                   dtheta=sens.dtheta, theta_f=sens.theta_f, dtheta_f=sens.dtheta_f)
+        row.update(
+            lce=mout.lce_norm,
+            vce=mout.vce_norm,
+            F=mout.F_norm,
+            load=sens.load,
+            theta=sens.theta,
+            dtheta=sens.dtheta,
+            theta_f=sens.theta_f,
+            dtheta_f=sens.dtheta_f,
+        )
     return row
 
 
@@ -155,8 +178,9 @@ def record_from_fn(rollout: Any, n_steps: int, kind: str) -> Callable:
     return jax.jit(jax.vmap(world))
 
 
-def run_worlds(rollout: Any, raw: np.ndarray, scns: scn_mod.Scenario, n_steps: int, kind: str
-               ) -> tuple[dict[str, np.ndarray], float]:
+def run_worlds(
+    rollout: Any, raw: np.ndarray, scns: scn_mod.Scenario, n_steps: int, kind: str
+) -> tuple[dict[str, np.ndarray], float]:
     """Run the worlds of ``scns`` (N,) with the same parameters ``raw`` in one call; returns records and wall s."""
     n = int(jax.tree.leaves(scns)[0].shape[0])
     x = jnp.broadcast_to(jnp.asarray(raw, jnp.float32), (n, *np.shape(raw)))
@@ -247,12 +271,19 @@ class ModuleResult:
         return np.max(getattr(self, what), axis=1)
 
 
-def rough_terrain(rough_height: float, rough_start: float, rough_length: float, seed: int = 0,
-                  contact: str = "box") -> tr.TerrainCfg:
+def rough_terrain(
+    rough_height: float, rough_start: float, rough_length: float, seed: int = 0, contact: str = "box"
+) -> tr.TerrainCfg:
     """The rough-terrain stretch of ``analyse modules``: ±``rough_height`` patches (0.5 m) from ``rough_start``,
     tile contact ``contact`` (terrain.CONTACTS)."""
-    t = tr.TerrainCfg(kind="rough", rough_height=rough_height, start=rough_start, rough_length=rough_length,
-                      seed=seed, contact=contact)
+    t = tr.TerrainCfg(
+        kind="rough",
+        rough_height=rough_height,
+        start=rough_start,
+        rough_length=rough_length,
+        seed=seed,
+        contact=contact,
+    )
     t.validate("analyse modules")
     return t
 
@@ -271,10 +302,18 @@ def _activation_filter(c: np.ndarray, dt: float) -> np.ndarray:
     return out
 
 
-def module_contributions(cfg: Any, raw: np.ndarray, duration: float = 20.0, rough_height: float = 0.04,
-                         rough_start: float = 10.0, rough_length: float = 20.0, steady_from: float | None = None,
-                         fall_margin: float = 0.5, seed: int = 0, steady_on_tiles: bool = False
-                         ) -> ModuleResult:
+def module_contributions(
+    cfg: Any,
+    raw: np.ndarray,
+    duration: float = 20.0,
+    rough_height: float = 0.04,
+    rough_start: float = 10.0,
+    rough_length: float = 20.0,
+    steady_from: float | None = None,
+    fall_margin: float = 0.5,
+    seed: int = 0,
+    steady_on_tiles: bool = False,
+) -> ModuleResult:
     """Peak contribution of each module to each muscle in steady flat walking and on rough terrain (Fig. 6).
 
     Two calls of ``duration`` s: steady = the config's body on flat ground (the floor plane, as ``evaluate``),
@@ -322,21 +361,51 @@ def module_contributions(cfg: Any, raw: np.ndarray, duration: float = 20.0, roug
             peak_stim[c] = contrib[c][m].max(0)
             min_stim[c] = contrib[c][m].min(0)
         idx = np.flatnonzero(m)
-        what = (f"alive and t >= {t_steady:g} s on flat ground" if c == 0 else
-                f"alive with the trunk CoM over the rough stretch x in [{t_rough.start:g}, "
-                f"{t_rough.feature_end():g}) m")
+        what = (
+            f"alive and t >= {t_steady:g} s on flat ground"
+            if c == 0
+            else f"alive with the trunk CoM over the rough stretch x in [{t_rough.start:g}, "
+            f"{t_rough.feature_end():g}) m"
+        )
         if fell[c]:
             what += f", up to {fall_margin:g} s before the fall"
-        windows.append({"condition": CONDITIONS[c], "window": what, "samples": int(m.sum()),
-                        "t0_s": _num(t[idx[0]]) if idx.size else None,
-                        "t1_s": _num(t[idx[-1]] + dt) if idx.size else None})
+        windows.append(
+            {
+                "condition": CONDITIONS[c],
+                "window": what,
+                "samples": int(m.sum()),
+                "t0_s": _num(t[idx[0]]) if idx.size else None,
+                "t1_s": _num(t[idx[-1]] + dt) if idx.size else None,
+            }
+        )
     x_end = [float(x[w][alive[w]][-1]) if alive[w].any() else float(x[w][0]) for w in range(2)]
-    terr = {"kind": "rough", "rough_height_m": rough_height, "start_m": t_rough.start,
-            "rough_length_m": t_rough.rough_length, "tile_m": t_rough.tile, "seed": seed, "contact": t_rough.contact,
-            "steady_world": ("the rough world's tile body, one flat tile" if steady_on_tiles
-                             else "the config's body on the flat floor plane")}
-    return ModuleResult(peak_act=peak_act, peak_stim=peak_stim, min_stim=min_stim, windows=windows, fell=fell,
-                        fall_time=fall_time, x_end=x_end, terrain=terr, duration=duration, dt=dt, wall_s=wall)
+    terr = {
+        "kind": "rough",
+        "rough_height_m": rough_height,
+        "start_m": t_rough.start,
+        "rough_length_m": t_rough.rough_length,
+        "tile_m": t_rough.tile,
+        "seed": seed,
+        "contact": t_rough.contact,
+        "steady_world": (
+            "the rough world's tile body, one flat tile"
+            if steady_on_tiles
+            else "the config's body on the flat floor plane"
+        ),
+    }
+    return ModuleResult(
+        peak_act=peak_act,
+        peak_stim=peak_stim,
+        min_stim=min_stim,
+        windows=windows,
+        fell=fell,
+        fall_time=fall_time,
+        x_end=x_end,
+        terrain=terr,
+        duration=duration,
+        dt=dt,
+        wall_s=wall,
+    )
 
 
 def _module_peak(res: ModuleResult, cond: int, module: int, what: str = "peak_act") -> tuple[float, str]:
@@ -362,11 +431,16 @@ def _pct(v: float) -> str:
 
 def modules_table(res: ModuleResult) -> str:
     """The printed comparison: per module, its peak activation share (max over muscles, max of both legs)."""
-    lines = ["Module usage (spec §8, Fig. 6): peak activation contributed by each module, % of full activation",
-             "(max over the module's muscles, max of both legs; act = through activation dynamics, stim = raw;",
-             " 100+ = the contribution alone exceeds full stimulation, which the [0.01, 1] clip saturates)", ""]
-    head = (f"{'module':<6} | {'steady: paper':>13} {'ours act':>8} {'stim':>6} {'muscle':<6} | "
-            f"{'rough: paper':>12} {'ours act':>8} {'stim':>6} {'muscle':<6}")
+    lines = [
+        "Module usage (spec §8, Fig. 6): peak activation contributed by each module, % of full activation",
+        "(max over the module's muscles, max of both legs; act = through activation dynamics, stim = raw;",
+        " 100+ = the contribution alone exceeds full stimulation, which the [0.01, 1] clip saturates)",
+        "",
+    ]
+    head = (
+        f"{'module':<6} | {'steady: paper':>13} {'ours act':>8} {'stim':>6} {'muscle':<6} | "
+        f"{'rough: paper':>12} {'ours act':>8} {'stim':>6} {'muscle':<6}"
+    )
     lines += [head, "-" * len(head)]
     for k, m in enumerate(MODULES):
         row = f"{m:<6} |"
@@ -379,8 +453,10 @@ def modules_table(res: ModuleResult) -> str:
     lines.append("")
     for c, w in enumerate(res.windows):
         f = f"fell at {res.fall_time[c]:.2f} s" if res.fell[c] else "did not fall"
-        lines.append(f"{w['condition']}: {w['window']}; {w['samples']} samples "
-                     f"({w['samples'] * res.dt:.2f} s); {f}; trunk x at end {res.x_end[c]:.1f} m")
+        lines.append(
+            f"{w['condition']}: {w['window']}; {w['samples']} samples "
+            f"({w['samples'] * res.dt:.2f} s); {f}; trunk x at end {res.x_end[c]:.1f} m"
+        )
     return "\n".join(lines)
 
 
@@ -388,15 +464,24 @@ def write_modules(out: str | Path, res: ModuleResult, meta: dict[str, Any] | Non
     """``modules.csv`` (2 × 11 × 10 rows), ``modules.png`` (heatmaps) and ``modules.json`` into ``out``."""
     o = _make_dir(out)
     member = {(mu, i) for mu, mods in sp.MEMBERSHIP.items() for i in mods}
-    rows = ["condition,muscle,module,member,peak_act,peak_act_L,peak_act_R,peak_stim,peak_stim_L,peak_stim_R,"
-            "min_stim_L,min_stim_R"]
+    rows = [
+        "condition,muscle,module,member,peak_act,peak_act_L,peak_act_R,peak_stim,peak_stim_L,peak_stim_R,"
+        "min_stim_L,min_stim_R"
+    ]
     comb_a, comb_s = res.combined("peak_act"), res.combined("peak_stim")
     for c, cond in enumerate(CONDITIONS):
         for j, mu in enumerate(MUSCLES):
             for k, mod in enumerate(MODULES):
-                vals = [comb_a[c, j, k], res.peak_act[c, 0, j, k], res.peak_act[c, 1, j, k], comb_s[c, j, k],
-                        res.peak_stim[c, 0, j, k], res.peak_stim[c, 1, j, k], res.min_stim[c, 0, j, k],
-                        res.min_stim[c, 1, j, k]]
+                vals = [
+                    comb_a[c, j, k],
+                    res.peak_act[c, 0, j, k],
+                    res.peak_act[c, 1, j, k],
+                    comb_s[c, j, k],
+                    res.peak_stim[c, 0, j, k],
+                    res.peak_stim[c, 1, j, k],
+                    res.min_stim[c, 0, j, k],
+                    res.min_stim[c, 1, j, k],
+                ]
                 vals = [0.0 if abs(v) < 1e-12 else float(v) for v in vals]  # no float dust (e.g. -1e-79)
                 rows.append(f"{cond},{mu},{mod},{int((mu, k + 1) in member)}," + ",".join(f"{v:.6g}" for v in vals))
     csv = o / "modules.csv"
@@ -407,8 +492,9 @@ def write_modules(out: str | Path, res: ModuleResult, meta: dict[str, Any] | Non
     cmap = plt.get_cmap("viridis").with_extremes(bad="white")
     for c, ax in enumerate(axes):
         v = 100 * comb_a[c]
-        im = ax.imshow(np.ma.masked_array(np.clip(v, 0, 100), mask | ~np.isfinite(v)), vmin=0, vmax=100, cmap=cmap,
-                       aspect="auto")
+        im = ax.imshow(
+            np.ma.masked_array(np.clip(v, 0, 100), mask | ~np.isfinite(v)), vmin=0, vmax=100, cmap=cmap, aspect="auto"
+        )
         for j in range(sp.N_MUSCLES):
             for k in range(sp.N_MODULES):
                 if not mask[j, k] and math.isfinite(v[j, k]):
@@ -426,13 +512,27 @@ def write_modules(out: str | Path, res: ModuleResult, meta: dict[str, Any] | Non
     fig.savefig(png, dpi=110)
     plt.close(fig)
     summ = {
-        "duration_s": res.duration, "dt_s": res.dt, "wall_s": res.wall_s, "terrain": res.terrain,
-        "windows": res.windows, "fell": res.fell, "fall_time_s": res.fall_time, "x_end_m": res.x_end,
+        "duration_s": res.duration,
+        "dt_s": res.dt,
+        "wall_s": res.wall_s,
+        "terrain": res.terrain,
+        "windows": res.windows,
+        "fell": res.fell,
+        "fall_time_s": res.fall_time,
+        "x_end_m": res.x_end,
         "legs": "max of both legs (per-leg values in modules.csv)",
         "paper": {c: {m: {"relation": r, "value": v} for m, (r, v) in d.items()} for c, d in PAPER_MODULES.items()},
-        "ours": {cond: {m: {"peak_act": _num(_module_peak(res, c, k)[0]), "muscle": _module_peak(res, c, k)[1],
-                            "peak_stim": _num(_module_peak(res, c, k, "peak_stim")[0])}
-                        for k, m in enumerate(MODULES)} for c, cond in enumerate(CONDITIONS)},
+        "ours": {
+            cond: {
+                m: {
+                    "peak_act": _num(_module_peak(res, c, k)[0]),
+                    "muscle": _module_peak(res, c, k)[1],
+                    "peak_stim": _num(_module_peak(res, c, k, "peak_stim")[0]),
+                }
+                for k, m in enumerate(MODULES)
+            }
+            for c, cond in enumerate(CONDITIONS)
+        },
         **(meta or {}),
     }
     js = o / "modules.json"
@@ -440,15 +540,22 @@ def write_modules(out: str | Path, res: ModuleResult, meta: dict[str, Any] | Non
     return [csv, png, js]
 
 
-def modules_command(params: str, out: str = "out/modules", config: str | None = None, duration: float | None = None,
-                    rough_height: float = 0.04, rough_start: float = 10.0) -> int:
+def modules_command(
+    params: str,
+    out: str = "out/modules",
+    config: str | None = None,
+    duration: float | None = None,
+    rough_height: float = 0.04,
+    rough_start: float = 10.0,
+) -> int:
     """``reflexjax analyse modules``: run, write CSV/PNG/JSON into ``out`` and print the table."""
     raw, cfg = load_inputs(params, config)
     dur = _check_duration(duration, 20.0)
     t0 = time.perf_counter()
     res = module_contributions(cfg, raw, dur, rough_height, rough_start)
-    files = write_modules(out, res, {"params": str(params), "config": cfg.source,
-                                     "command_wall_s": time.perf_counter() - t0})
+    files = write_modules(
+        out, res, {"params": str(params), "config": cfg.source, "command_wall_s": time.perf_counter() - t0}
+    )
     print(modules_table(res))
     print("\nwrote " + ", ".join(str(f) for f in files))
     return 0
@@ -486,8 +593,7 @@ class StimResult:
     wall_s: dict[str, float]
 
 
-def find_cycle(t: np.ndarray, contact: np.ndarray, after: float, min_swing: float = 0.1
-               ) -> tuple[float, float] | None:
+def find_cycle(t: np.ndarray, contact: np.ndarray, after: float, min_swing: float = 0.1) -> tuple[float, float] | None:
     """(t_hs, T): the first left heel strike at or after ``after`` s and the time to the next one, or None.
 
     Heel strikes are rising edges of the contact flag after ≥ ``min_swing`` s airborne (``report.heel_strikes``).
@@ -510,10 +616,18 @@ def _observed_span(rec: dict[str, np.ndarray], mask: np.ndarray) -> dict[str, fl
     return out
 
 
-def stim_test(cfg: Any, raw: np.ndarray, amplitude: float = 0.1, phases: int = 16, pulse: float = 0.02,
-              window: float = 0.1, duration: float = 12.0, cycle: tuple[float, float] | None = None,
-              fallback_cycle: tuple[float, float] | None = None, ranges: dict[str, float] | None = None
-              ) -> StimResult:
+def stim_test(
+    cfg: Any,
+    raw: np.ndarray,
+    amplitude: float = 0.1,
+    phases: int = 16,
+    pulse: float = 0.02,
+    window: float = 0.1,
+    duration: float = 12.0,
+    cycle: tuple[float, float] | None = None,
+    fallback_cycle: tuple[float, float] | None = None,
+    ranges: dict[str, float] | None = None,
+) -> StimResult:
     """Epidural stimulation test (spec §8 Fig. 8, §9.22) on the config's terrain.
 
     The gait cycle is ``cycle`` = (t_hs, T) if given; otherwise an unstimulated baseline of ``duration`` s is
@@ -561,12 +675,17 @@ def stim_test(cfg: Any, raw: np.ndarray, amplitude: float = 0.1, phases: int = 1
     # the shared walking runs once, unbatched, and each response is the pulsed minus its own control
     n_base = int(n0[-1] + n_win + 1)
     t0 = time.perf_counter()
-    states, rows = jax.block_until_ready(branch_fn(ro, n_base, tuple(int(n) - 1 for n in n0))(
-        jnp.asarray(raw, jnp.float32)))
+    states, rows = jax.block_until_ready(
+        branch_fn(ro, n_base, tuple(int(n) - 1 for n in n0))(jnp.asarray(raw, jnp.float32))
+    )
     wall["baseline_s"] = time.perf_counter() - t0
     pulses = pulse_afferent(amplitude, rng)
-    scns = [base_scn] * phases + [base_scn.replace(stim=pulses, stim_t0=jnp.float32((n - 0.5) * dt),
-                                                   stim_t1=jnp.float32((n + n_pulse - 0.5) * dt)) for n in n0]
+    scns = [base_scn] * phases + [
+        base_scn.replace(
+            stim=pulses, stim_t0=jnp.float32((n - 0.5) * dt), stim_t1=jnp.float32((n + n_pulse - 0.5) * dt)
+        )
+        for n in n0
+    ]
     x = jnp.broadcast_to(jnp.asarray(raw, jnp.float32), (2 * phases, *np.shape(raw)))
     st2 = jax.tree.map(lambda a: jnp.concatenate([a, a]), states)
     t0 = time.perf_counter()
@@ -581,11 +700,24 @@ def stim_test(cfg: Any, raw: np.ndarray, amplitude: float = 0.1, phases: int = 1
     i0 = int(round(t_hs / dt))
     i1 = min(n_base, int(round((t_hs + period) / dt)) + 1)
     return StimResult(
-        ptp=ptp, onsets=n0 * dt, phase_pct=100.0 * (n0 * dt - t_hs) / period, t_hs=float(t_hs), period=float(period),
-        cycle_source=source, amplitude=amplitude, pulse=n_pulse * dt, window=n_win * dt, ranges=rng,
-        observed_span=observed, base_t=(np.arange(i0, i1) + 1) * dt, base_A=base["A"][i0:i1],
-        base_contact=base["contact"][i0:i1], pre_onset_max=pre,
-        fell=[not bool(base["alive"][-1])] + [not bool(a[-1]) for a in rec["alive"][phases:]], dt=dt, wall_s=wall,
+        ptp=ptp,
+        onsets=n0 * dt,
+        phase_pct=100.0 * (n0 * dt - t_hs) / period,
+        t_hs=float(t_hs),
+        period=float(period),
+        cycle_source=source,
+        amplitude=amplitude,
+        pulse=n_pulse * dt,
+        window=n_win * dt,
+        ranges=rng,
+        observed_span=observed,
+        base_t=(np.arange(i0, i1) + 1) * dt,
+        base_A=base["A"][i0:i1],
+        base_contact=base["contact"][i0:i1],
+        pre_onset_max=pre,
+        fell=[not bool(base["alive"][-1])] + [not bool(a[-1]) for a in rec["alive"][phases:]],
+        dt=dt,
+        wall_s=wall,
     )
 
 
@@ -605,24 +737,33 @@ def stim_table(res: StimResult) -> str:
     """The printed comparison: per muscle (left leg), the largest response and its phase, stance vs swing means."""
     st = _stance_pct(res)
     in_st = res.phase_pct < st if math.isfinite(st) else np.ones(len(res.phase_pct), bool)
-    lines = [f"Epidural stimulation (spec §8, Fig. 8): {len(res.onsets)} phases of the left cycle "
-             f"t_hs = {res.t_hs:.3f} s, T = {res.period:.3f} s ({res.cycle_source}); pulse {1e3 * res.pulse:g} ms, "
-             f"amplitude {res.amplitude:g} × typical range; response window {1e3 * res.window:g} ms from onset",
-             f"paper: {PAPER_STIM}",
-             f"left toe-off at {st:.0f} % of the cycle" if math.isfinite(st) else "left toe-off not seen", ""]
-    head = (f"{'muscle':<6} | {'max ΔA p-p':>10} {'at phase %':>10} | {'mean stance':>11} {'mean swing':>10} | "
-            f"{'paper (Fig. 8)':<34}")
+    lines = [
+        f"Epidural stimulation (spec §8, Fig. 8): {len(res.onsets)} phases of the left cycle "
+        f"t_hs = {res.t_hs:.3f} s, T = {res.period:.3f} s ({res.cycle_source}); pulse {1e3 * res.pulse:g} ms, "
+        f"amplitude {res.amplitude:g} × typical range; response window {1e3 * res.window:g} ms from onset",
+        f"paper: {PAPER_STIM}",
+        f"left toe-off at {st:.0f} % of the cycle" if math.isfinite(st) else "left toe-off not seen",
+        "",
+    ]
+    head = (
+        f"{'muscle':<6} | {'max ΔA p-p':>10} {'at phase %':>10} | {'mean stance':>11} {'mean swing':>10} | "
+        f"{'paper (Fig. 8)':<34}"
+    )
     lines += [head, "-" * len(head)]
     for j, mu in enumerate(MUSCLES):
         v = res.ptp[:, 0, j]
         k = int(np.argmax(v))
         ms = f"{v[in_st].mean():.4f}" if in_st.any() else "–"
         mw = f"{v[~in_st].mean():.4f}" if (~in_st).any() else "–"
-        lines.append(f"{mu:<6} | {v[k]:>10.4f} {res.phase_pct[k]:>10.1f} | {ms:>11} {mw:>10} | "
-                     f"{_PAPER_STIM_MUSCLE.get(mu, 'similar to human'):<34}")
+        lines.append(
+            f"{mu:<6} | {v[k]:>10.4f} {res.phase_pct[k]:>10.1f} | {ms:>11} {mw:>10} | "
+            f"{_PAPER_STIM_MUSCLE.get(mu, 'similar to human'):<34}"
+        )
     lines.append("")
-    lines.append(f"max |A_k − A_control,k| at onset, before the pulse acts: {res.pre_onset_max:.3g} (0 = same state); "
-                 f"worlds that fell: {sum(res.fell)}")
+    lines.append(
+        f"max |A_k − A_control,k| at onset, before the pulse acts: {res.pre_onset_max:.3g} (0 = same state); "
+        f"worlds that fell: {sum(res.fell)}"
+    )
     return "\n".join(lines)
 
 
@@ -633,8 +774,9 @@ def write_stim(out: str | Path, res: StimResult, meta: dict[str, Any] | None = N
     for leg, name in ((0, "stim.csv"), (1, "stim_right.csv")):
         rows = ["phase,onset_pct,onset_s," + ",".join(f"ptp_{m}" for m in MUSCLES)]
         for k in range(len(res.onsets)):
-            rows.append(f"{k},{res.phase_pct[k]:.4f},{res.onsets[k]:.6g}," +
-                        ",".join(f"{v:.6g}" for v in res.ptp[k, leg]))
+            rows.append(
+                f"{k},{res.phase_pct[k]:.4f},{res.onsets[k]:.6g}," + ",".join(f"{v:.6g}" for v in res.ptp[k, leg])
+            )
         (o / name).write_text("\n".join(rows) + "\n")
         files.append(o / name)
     rows = ["signal,typical_range,offset,observed_median_span_5_95"]
@@ -668,39 +810,81 @@ def write_stim(out: str | Path, res: StimResult, meta: dict[str, Any] | None = N
             ax.set_xlabel("pulse onset (% gait cycle)")
     leg = flat[-1]
     leg.axis("off")
-    leg.text(0, 0.95, "\n".join([
-        "epidural pulse, left leg", f"{len(res.onsets)} phases, pulse {1e3 * res.pulse:g} ms",
-        f"amplitude {res.amplitude:g} × typical range", f"window {1e3 * res.window:g} ms from onset",
-        f"cycle T = {res.period:.3f} s ({res.cycle_source})", "", "red: peak-to-peak ΔA vs baseline",
-        "grey dashed (right axis): baseline A", "grey band: stance"]), va="top", fontsize=9)
+    leg.text(
+        0,
+        0.95,
+        "\n".join(
+            [
+                "epidural pulse, left leg",
+                f"{len(res.onsets)} phases, pulse {1e3 * res.pulse:g} ms",
+                f"amplitude {res.amplitude:g} × typical range",
+                f"window {1e3 * res.window:g} ms from onset",
+                f"cycle T = {res.period:.3f} s ({res.cycle_source})",
+                "",
+                "red: peak-to-peak ΔA vs baseline",
+                "grey dashed (right axis): baseline A",
+                "grey band: stance",
+            ]
+        ),
+        va="top",
+        fontsize=9,
+    )
     fig.suptitle("Epidural stimulation test (spec §8 Fig. 8, §9.22)")
     png = o / "stim.png"
     fig.savefig(png, dpi=110)
     plt.close(fig)
     files.append(png)
     summ = {
-        "t_hs_s": res.t_hs, "period_s": res.period, "cycle_source": res.cycle_source, "phases": len(res.onsets),
-        "amplitude_fraction": res.amplitude, "pulse_s": res.pulse, "window_s": res.window, "dt_s": res.dt,
+        "t_hs_s": res.t_hs,
+        "period_s": res.period,
+        "cycle_source": res.cycle_source,
+        "phases": len(res.onsets),
+        "amplitude_fraction": res.amplitude,
+        "pulse_s": res.pulse,
+        "window_s": res.window,
+        "dt_s": res.dt,
         "window_definition": "max - min of A_stim - A_baseline over activation times [onset, onset + window]",
-        "typical_range": res.ranges, "observed_median_span_5_95": res.observed_span,
-        "left_toe_off_pct": _num(_stance_pct(res)), "pre_onset_max_abs_dA": res.pre_onset_max, "fell": res.fell,
-        "wall_s": res.wall_s, "paper": PAPER_STIM, **(meta or {}),
+        "typical_range": res.ranges,
+        "observed_median_span_5_95": res.observed_span,
+        "left_toe_off_pct": _num(_stance_pct(res)),
+        "pre_onset_max_abs_dA": res.pre_onset_max,
+        "fell": res.fell,
+        "wall_s": res.wall_s,
+        "paper": PAPER_STIM,
+        **(meta or {}),
     }
     (o / "stim.json").write_text(json.dumps(summ, indent=2) + "\n")
     files.append(o / "stim.json")
     return files
 
 
-def stim_command(params: str, out: str = "out/stim", config: str | None = None, amplitude: float = 0.1,
-                 phases: int = 16, pulse: float = 0.02, window: float = 0.1, duration: float | None = None,
-                 cycle: Sequence[float] | None = None) -> int:
+def stim_command(
+    params: str,
+    out: str = "out/stim",
+    config: str | None = None,
+    amplitude: float = 0.1,
+    phases: int = 16,
+    pulse: float = 0.02,
+    window: float = 0.1,
+    duration: float | None = None,
+    cycle: Sequence[float] | None = None,
+) -> int:
     """``reflexjax stim``: run, write CSV/PNG/JSON into ``out`` and print the table."""
     raw, cfg = load_inputs(params, config)
     t0 = time.perf_counter()
-    res = stim_test(cfg, raw, amplitude, phases, pulse, window, _check_duration(duration, 12.0),
-                    cycle=None if cycle is None else (float(cycle[0]), float(cycle[1])))
-    files = write_stim(out, res, {"params": str(params), "config": cfg.source,
-                                  "command_wall_s": time.perf_counter() - t0})
+    res = stim_test(
+        cfg,
+        raw,
+        amplitude,
+        phases,
+        pulse,
+        window,
+        _check_duration(duration, 12.0),
+        cycle=None if cycle is None else (float(cycle[0]), float(cycle[1])),
+    )
+    files = write_stim(
+        out, res, {"params": str(params), "config": cfg.source, "command_wall_s": time.perf_counter() - t0}
+    )
     print(stim_table(res))
     print("\nwrote " + ", ".join(str(f) for f in files))
     return 0
@@ -729,8 +913,12 @@ def register(sub: Any) -> None:
     s.add_argument("--config")
     s.add_argument("--out", default="out/modules")
     s.add_argument("--duration", type=float, default=20.0, help="simulated s per world (default 20)")
-    s.add_argument("--rough-height", type=float, default=0.04,
-                   help="rough patches uniform in ±H m (default 0.04; the paper trained on 0.10)")
+    s.add_argument(
+        "--rough-height",
+        type=float,
+        default=0.04,
+        help="rough patches uniform in ±H m (default 0.04; the paper trained on 0.10)",
+    )
     s.add_argument("--rough-start", type=float, default=10.0, help="x where the 20 m rough stretch starts (m)")
     s.set_defaults(func=_cmd_analyse, fn=_cmd_analyse)
     q = sub.add_parser("stim", help="epidural stimulation test: pulse responses over the gait cycle (Fig. 8)")
@@ -742,6 +930,7 @@ def register(sub: Any) -> None:
     q.add_argument("--pulse", type=float, default=0.02, help="pulse length (s)")
     q.add_argument("--window", type=float, default=0.1, help="response window from pulse onset (s)")
     q.add_argument("--duration", type=float, default=12.0, help="baseline s to find a steady cycle (default 12)")
-    q.add_argument("--cycle", type=float, nargs=2, metavar=("T_HS", "PERIOD"),
-                   help="use this cycle (s) instead of detecting one")
+    q.add_argument(
+        "--cycle", type=float, nargs=2, metavar=("T_HS", "PERIOD"), help="use this cycle (s) instead of detecting one"
+    )
     q.set_defaults(func=_cmd_stim, fn=_cmd_stim)

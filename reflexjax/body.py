@@ -105,8 +105,9 @@ class Body:
         return float(self.mj_model.body_mass.sum())
 
 
-def load_mj_model(variant: str = "3d", settings: SolverSettings | None = None,
-                  xml: str | None = None) -> mujoco.MjModel:
+def load_mj_model(
+    variant: str = "3d", settings: SolverSettings | None = None, xml: str | None = None
+) -> mujoco.MjModel:
     """Load the MJCF of ``variant`` ("3d" or "2d") and apply ``settings``."""
     settings = settings or SolverSettings()
     if xml is None:
@@ -146,13 +147,18 @@ def with_tiles(xml: str, contact: str = "box") -> str:
 
     xml, n = re.subn(r'<geom name="floor"[^>]*/>', tr.tile_geoms(contact), xml)
     if n != 1:
-        raise UserError("MJCF has no single <geom name=\"floor\" .../> to replace by the terrain tiles")
+        raise UserError('MJCF has no single <geom name="floor" .../> to replace by the terrain tiles')
     return xml
 
 
-def load_body(variant: str = "3d", settings: SolverSettings | None = None,
-              xml: str | None = None, tiles: bool = False, n_obstacles: int = 0,
-              tile_contact: str = "box") -> Body:
+def load_body(
+    variant: str = "3d",
+    settings: SolverSettings | None = None,
+    xml: str | None = None,
+    tiles: bool = False,
+    n_obstacles: int = 0,
+    tile_contact: str = "box",
+) -> Body:
     """Compile the body for MJX. ``xml`` overrides the MJCF; ``tiles`` replaces the floor plane by the
     moving tile boxes (stairs, rough ground: six for ``tile_contact = "box"``, eight for ``"point"``);
     ``n_obstacles`` adds that many obstacle boxes (both placed per world by the scenario)."""
@@ -207,8 +213,10 @@ def load_body(variant: str = "3d", settings: SolverSettings | None = None,
         model.geom_contype[:] = 0
         model.geom_conaffinity[:] = 0
     foot_bodies = {bid(f"foot_{s}") for s in LEGS}
-    floor = np.array([g for g in range(model.ngeom)
-                      if model.geom_conaffinity[g] and model.geom_bodyid[g] not in foot_bodies], dtype=np.int32)
+    floor = np.array(
+        [g for g in range(model.ngeom) if model.geom_conaffinity[g] and model.geom_bodyid[g] not in foot_bodies],
+        dtype=np.int32,
+    )
     sites = np.array([[sid(f"{n}_{s}") for n in ("hip", "knee", "ankle", "heel", "toe")] for s in LEGS])
     mx = mjx.put_model(model)
     geoms = np.asarray(jax.jit(mjx.forward)(mx, mjx.make_data(mx))._impl.contact.geom).reshape(-1, 2)
@@ -217,15 +225,34 @@ def load_body(variant: str = "3d", settings: SolverSettings | None = None,
         contact_leg[np.isin(geoms, contact[leg]).any(axis=1)] = leg
     thighs = [bid(f"thigh_{s}") for s in LEGS]
     points = _point_set(model, contact, [bid(f"foot_{s}") for s in LEGS]) if paper else None
-    leg_mass = float(sum(model.body_mass[b] for b in range(model.nbody) if model.body_rootid[b] and
-                         _is_descendant(model, b, thighs[0])))
+    leg_mass = float(
+        sum(
+            model.body_mass[b]
+            for b in range(model.nbody)
+            if model.body_rootid[b] and _is_descendant(model, b, thighs[0])
+        )
+    )
     return Body(
-        variant=variant, mj_model=model, mjx_model=mx, qadr=qadr, dadr=dadr, trunk_id=bid("trunk"),
-        thigh_ids=np.array([bid(f"thigh_{s}") for s in LEGS]), foot_ids=np.array([bid(f"foot_{s}") for s in LEGS]),
-        contact_geoms=contact, floor_geoms=floor, landmark_sites=sites, trunk_site=sid("trunk_com"),
-        contact_leg=contact_leg, leg_mass=leg_mass, settings=settings,
-        tile_ids=(np.array([[gid(f"tile_{s}{k}") for k in range(4 if point else 3)] for s in LEGS],
-                           dtype=np.int32) if tiles else np.zeros((0, 3), np.int32)),
+        variant=variant,
+        mj_model=model,
+        mjx_model=mx,
+        qadr=qadr,
+        dadr=dadr,
+        trunk_id=bid("trunk"),
+        thigh_ids=np.array([bid(f"thigh_{s}") for s in LEGS]),
+        foot_ids=np.array([bid(f"foot_{s}") for s in LEGS]),
+        contact_geoms=contact,
+        floor_geoms=floor,
+        landmark_sites=sites,
+        trunk_site=sid("trunk_com"),
+        contact_leg=contact_leg,
+        leg_mass=leg_mass,
+        settings=settings,
+        tile_ids=(
+            np.array([[gid(f"tile_{s}{k}") for k in range(4 if point else 3)] for s in LEGS], dtype=np.int32)
+            if tiles
+            else np.zeros((0, 3), np.int32)
+        ),
         obstacle_ids=np.array([gid(f"obstacle_{k}") for k in range(n_obstacles)], dtype=np.int32),
         points=points,
     )
@@ -239,8 +266,12 @@ def _point_set(model: mujoco.MjModel, spheres: np.ndarray, feet: list[int]) -> g
     for leg, f in enumerate(feet):
         for j in range(model.nv):
             mask[leg, j] = _is_descendant(model, f, int(model.dof_bodyid[j])) or model.dof_bodyid[j] == 0
-    return gr.PointSet(local=local.astype(np.float32), foot_ids=np.asarray(feet, np.int32), dof_mask=mask,
-                       root_id=int(model.body_rootid[feet[0]]))
+    return gr.PointSet(
+        local=local.astype(np.float32),
+        foot_ids=np.asarray(feet, np.int32),
+        dof_mask=mask,
+        root_id=int(model.body_rootid[feet[0]]),
+    )
 
 
 def _is_descendant(model: mujoco.MjModel, b: int, root: int) -> bool:
@@ -339,8 +370,9 @@ def _quat_from_mat(R: np.ndarray) -> np.ndarray:
     return q
 
 
-def initial_qpos_qvel(body: Body, ic: InitialCondition | None = None,
-                      ground_z: float = 0.0) -> tuple[np.ndarray, np.ndarray]:
+def initial_qpos_qvel(
+    body: Body, ic: InitialCondition | None = None, ground_z: float = 0.0
+) -> tuple[np.ndarray, np.ndarray]:
     """Forward kinematics of spec §6.2's initial state: the left foot is the root.
 
     The left foot is placed flat, rolled ``whole_roll`` about +x, with its ball midpoint (16 cm in front
@@ -351,8 +383,14 @@ def initial_qpos_qvel(body: Body, ic: InitialCondition | None = None,
     d = mujoco.MjData(m)
     qpos = m.qpos0.copy()
     angles = {
-        (0, 0): ic.roll_L, (0, 1): ic.hip_L, (0, 2): ic.knee_L, (0, 3): ic.ankle_L,
-        (1, 0): ic.roll_R, (1, 1): ic.hip_R, (1, 2): ic.knee_R, (1, 3): ic.ankle_R,
+        (0, 0): ic.roll_L,
+        (0, 1): ic.hip_L,
+        (0, 2): ic.knee_L,
+        (0, 3): ic.ankle_L,
+        (1, 0): ic.roll_R,
+        (1, 1): ic.hip_R,
+        (1, 2): ic.knee_R,
+        (1, 3): ic.ankle_R,
     }
     for (i, j), deg in angles.items():
         if body.qadr[i, j] >= 0:

@@ -23,10 +23,17 @@ def _cmd_info(a: argparse.Namespace) -> int:
 
     dofs = [mujoco.mj_id2name(m, mujoco.mjtObj.mjOBJ_JOINT, j) for j in range(m.njnt)]
     card = {
-        "model": f"human{a.variant}", "mass_kg": round(body.mass, 6), "dofs": dofs, "nq": int(m.nq),
-        "nv": int(m.nv), "timestep_s": float(m.opt.timestep), "solver": body.settings.solver,
-        "iterations": int(m.opt.iterations), "ls_iterations": int(m.opt.ls_iterations),
-        "contact_spheres_per_foot": int(body.contact_geoms.shape[1]), "legs": list(LEGS),
+        "model": f"human{a.variant}",
+        "mass_kg": round(body.mass, 6),
+        "dofs": dofs,
+        "nq": int(m.nq),
+        "nv": int(m.nv),
+        "timestep_s": float(m.opt.timestep),
+        "solver": body.settings.solver,
+        "iterations": int(m.opt.iterations),
+        "ls_iterations": int(m.opt.ls_iterations),
+        "contact_spheres_per_foot": int(body.contact_geoms.shape[1]),
+        "legs": list(LEGS),
         "muscles": muscle.standing_card(),
     }
     if a.json:
@@ -36,16 +43,25 @@ def _cmd_info(a: argparse.Namespace) -> int:
     from rich.table import Table
 
     con = Console()
-    con.print(f"[bold]{card['model']}[/]  mass {card['mass_kg']:.2f} kg  timestep {card['timestep_s'] * 1e3:g} ms  "
-              f"solver {card['solver']} ({card['iterations']}/{card['ls_iterations']} it)")
+    con.print(
+        f"[bold]{card['model']}[/]  mass {card['mass_kg']:.2f} kg  timestep {card['timestep_s'] * 1e3:g} ms  "
+        f"solver {card['solver']} ({card['iterations']}/{card['ls_iterations']} it)"
+    )
     con.print("dofs: " + ", ".join(dofs))
     t = Table(title="22 muscle-tendon units (standing pose, tendon at slack)")
     for c in ("name", "side", "F_max N", "l_opt m", "l_slack m", "l̃ standing", "moment arms (cm)"):
         t.add_column(c)
     for mu in card["muscles"]:
         arms = ", ".join(f"{k} {v:.2f}" for k, v in mu["moment_arm_cm_standing"].items())
-        t.add_row(mu["name"], mu["side"], f"{mu['F_max']:g}", f"{mu['l_opt']:g}", f"{mu['l_slack']:g}",
-                  f"{mu['lce_norm_standing']:.3f}", arms)
+        t.add_row(
+            mu["name"],
+            mu["side"],
+            f"{mu['F_max']:g}",
+            f"{mu['l_opt']:g}",
+            f"{mu['l_slack']:g}",
+            f"{mu['lce_norm_standing']:.3f}",
+            arms,
+        )
     con.print(t)
     return 0
 
@@ -59,8 +75,11 @@ def _cmd_params(a: argparse.Namespace) -> int:
         return 0
     cfg = _cfg_for_params(None, a.file)  # the file, then its meta.config as `evaluate` reads them
     raw = prm.load_for(a.file, cfg.schedule.active)
-    what = (f"a schedule of {len(raw)} sets" if cfg.schedule.active else
-            f"{prm.N_PARAMS} parameters{', separate left/right sets' if raw.ndim == 2 else ''}")
+    what = (
+        f"a schedule of {len(raw)} sets"
+        if cfg.schedule.active
+        else f"{prm.N_PARAMS} parameters{', separate left/right sets' if raw.ndim == 2 else ''}"
+    )
     print(f"{a.file}: ok ({what})")
     return 0
 
@@ -96,8 +115,9 @@ def _distributed(a: argparse.Namespace) -> None:
         raise UserError("--coordinator needs --num-processes and --process-id")
     import jax
 
-    jax.distributed.initialize(coordinator_address=a.coordinator, num_processes=a.num_processes,
-                               process_id=a.process_id)
+    jax.distributed.initialize(
+        coordinator_address=a.coordinator, num_processes=a.num_processes, process_id=a.process_id
+    )
 
 
 def _interrupted(res: dict, where: str) -> None:
@@ -371,8 +391,16 @@ def _file_system_error(e: OSError) -> str | None:
 
     from reflexjax.runfolder import reason
 
-    if e.errno in (errno.ENOSPC, errno.EDQUOT, errno.EROFS, errno.ENAMETOOLONG, errno.EACCES, errno.ENOTDIR,
-                   errno.EISDIR, errno.EEXIST):
+    if e.errno in (
+        errno.ENOSPC,
+        errno.EDQUOT,
+        errno.EROFS,
+        errno.ENAMETOOLONG,
+        errno.EACCES,
+        errno.ENOTDIR,
+        errno.EISDIR,
+        errno.EEXIST,
+    ):
         return f"{e.filename or 'file system'}: {reason(e)}"
     return None
 
@@ -422,14 +450,18 @@ def _run(a: argparse.Namespace) -> int:
         print(f"reflexjax: error: {msg}", file=sys.stderr)
         return 2
     except MemoryError:
-        print("reflexjax: error: out of memory (lower [optimizer] population or [evaluation] scenarios)",
-              file=sys.stderr)
+        print(
+            "reflexjax: error: out of memory (lower [optimizer] population or [evaluation] scenarios)", file=sys.stderr
+        )
         return 2
     except Exception as e:
         if "RESOURCE_EXHAUSTED" not in str(e):
             raise
-        print("reflexjax: error: out of device memory (lower [optimizer] population or [evaluation] scenarios): "
-              + str(e).strip().splitlines()[0][:200], file=sys.stderr)
+        print(
+            "reflexjax: error: out of device memory (lower [optimizer] population or [evaluation] scenarios): "
+            + str(e).strip().splitlines()[0][:200],
+            file=sys.stderr,
+        )
         return 2
 
 

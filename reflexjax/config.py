@@ -57,15 +57,28 @@ class BodyCfg:
     ground_v_limit: float = GroundParams.v_limit  # m/s, sliding → stiction below this speed
 
     def ground(self) -> GroundParams:
-        return GroundParams(k_n=self.ground_k_n, v_n_max=self.ground_v_n_max, k_t=self.ground_k_t,
-                            v_t_max=self.ground_v_t_max, mu_stick=self.ground_mu_stick,
-                            mu_slide=self.ground_mu_slide, v_limit=self.ground_v_limit)
+        return GroundParams(
+            k_n=self.ground_k_n,
+            v_n_max=self.ground_v_n_max,
+            k_t=self.ground_k_t,
+            v_t_max=self.ground_v_t_max,
+            mu_stick=self.ground_mu_stick,
+            mu_slide=self.ground_mu_slide,
+            v_limit=self.ground_v_limit,
+        )
 
     def settings(self) -> SolverSettings:
-        return SolverSettings(timestep=self.timestep, solver=self.solver, iterations=self.iterations,
-                              ls_iterations=self.ls_iterations, contact_timeconst=self.contact_timeconst,
-                              contact_dampratio=self.contact_dampratio, friction=self.friction,
-                              contact=self.contact, ground=self.ground())
+        return SolverSettings(
+            timestep=self.timestep,
+            solver=self.solver,
+            iterations=self.iterations,
+            ls_iterations=self.ls_iterations,
+            contact_timeconst=self.contact_timeconst,
+            contact_dampratio=self.contact_dampratio,
+            friction=self.friction,
+            contact=self.contact,
+            ground=self.ground(),
+        )
 
 
 @dataclasses.dataclass(frozen=True)
@@ -157,8 +170,13 @@ class Config:
 
 SECTIONS = {f.name: f.type for f in dataclasses.fields(Config) if f.name != "source"}
 _SECTION_CLS = {
-    "run": RunCfg, "body": BodyCfg, "initial": InitialCondition, "controller": ControllerCfg,
-    "evaluation": EvalCfg, "optimizer": OptCfg, "terrain": TerrainCfg,
+    "run": RunCfg,
+    "body": BodyCfg,
+    "initial": InitialCondition,
+    "controller": ControllerCfg,
+    "evaluation": EvalCfg,
+    "optimizer": OptCfg,
+    "terrain": TerrainCfg,
     "schedule": ScheduleCfg,
 }
 
@@ -182,7 +200,7 @@ def _typed(value: Any, default: Any, where: str) -> Any:
     if isinstance(default, int):
         if isinstance(value, bool) or not isinstance(value, int):
             raise UserError(f"{where}: expected an integer, got {_short(value)}")
-        if not -2**63 <= value < 2**63:
+        if not -(2**63) <= value < 2**63:
             raise UserError(f"{where}: integer out of range, got {_short(value)}")
         return value
     if isinstance(default, float):
@@ -278,8 +296,12 @@ def validate(cfg: Config, base_dir: Path | None = None) -> None:
             if any(isinstance(x, float) and not math.isfinite(x) for x in vals):
                 bad(sec, f.name, f"must be finite, got {v}")
     if bad_run_name(cfg.run.name):
-        bad("run", "name", "must be a folder name (1-100 characters, no '/', '\\' or control characters, "
-            f"not starting with '.'), got {cfg.run.name!r}")
+        bad(
+            "run",
+            "name",
+            "must be a folder name (1-100 characters, no '/', '\\' or control characters, "
+            f"not starting with '.'), got {cfg.run.name!r}",
+        )
     if not 0 <= cfg.run.seed < 2**32:
         bad("run", "seed", f"must be in [0, 2^32 - 1] (JAX keys hold 32 bits), got {cfg.run.seed}")
     if not 1 <= cfg.run.devices <= 4096:
@@ -355,8 +377,11 @@ def validate(cfg: Config, base_dir: Path | None = None) -> None:
     if o.final_samples < 0 or o.final_samples > 100:
         bad("optimizer", "final_samples", f"must be in [0, 100], got {o.final_samples}")
     if not 0 <= o.target_speed_tol <= o.final_speed_tol:
-        bad("optimizer", "target_speed_tol", f"must be in [0, final_speed_tol = {o.final_speed_tol}] "
-            f"(0 = final_speed_tol), got {o.target_speed_tol}")
+        bad(
+            "optimizer",
+            "target_speed_tol",
+            f"must be in [0, final_speed_tol = {o.final_speed_tol}] (0 = final_speed_tol), got {o.target_speed_tol}",
+        )
     if o.final_scenarios not in FINAL_SCENARIOS:
         bad("optimizer", "final_scenarios", f"must be one of {FINAL_SCENARIOS}, got {o.final_scenarios!r}")
     if not 0 < o.final_speed_tol <= 10:
@@ -374,8 +399,9 @@ def validate(cfg: Config, base_dir: Path | None = None) -> None:
         bad("schedule", "steps", f"must be in [0, 16], got {sc.steps}")
     if sc.active:
         if c.asymmetric:
-            bad("schedule", "switch_time", "cannot be combined with [controller] asymmetric "
-                "(each step has its own set)")
+            bad(
+                "schedule", "switch_time", "cannot be combined with [controller] asymmetric (each step has its own set)"
+            )
         for key in ("before", "after"):
             f = getattr(sc, key)
             if f and not resolve(f, base_dir).is_file():
@@ -403,8 +429,13 @@ def validate(cfg: Config, base_dir: Path | None = None) -> None:
 
 def bad_run_name(name: str) -> bool:
     """Whether ``name`` cannot be a run's folder name (a path, empty, hidden, over 100 characters)."""
-    return (not name or len(name) > 100 or name.startswith(".") or any(ch in name for ch in "/\\")
-            or any(ord(ch) < 32 or ord(ch) == 127 for ch in name))
+    return (
+        not name
+        or len(name) > 100
+        or name.startswith(".")
+        or any(ch in name for ch in "/\\")
+        or any(ord(ch) < 32 or ord(ch) == 127 for ch in name)
+    )
 
 
 def resolve(path: str, base_dir: Path | None) -> Path:
@@ -431,8 +462,10 @@ def load_config(path: str | Path) -> Config:
     p = Path(path)
     data = read_toml(p)
     if not data:
-        raise UserError(f"{p}: the config is empty; name at least its [optimizer] settings (an empty config "
-                        "would start the default 400-generation run)")
+        raise UserError(
+            f"{p}: the config is empty; name at least its [optimizer] settings (an empty config "
+            "would start the default 400-generation run)"
+        )
     return from_dict(data, source=str(p), base_dir=p.parent)
 
 

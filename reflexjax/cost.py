@@ -58,8 +58,9 @@ def branch(cost: jax.Array, c0: float = C0) -> jax.Array:
 YAW_MAX = 2.0  # rad/s: the turning term is offset by yaw_weight × YAW_MAX so that branch (c) stays ≥ 0
 
 
-def cost_turn(s: Summary, v_tgt: jax.Array | float, yaw_weight: float, c0: float = C0,
-              min_distance: float = 0.0) -> jax.Array:
+def cost_turn(
+    s: Summary, v_tgt: jax.Array | float, yaw_weight: float, c0: float = C0, min_distance: float = 0.0
+) -> jax.Array:
     """Turning variant of eqn (1) (spec §7.1, "maximise the change in trunk yaw"), branch (c) only changes:
 
         J_c = 100 | ‖v_avg‖ − v_tgt | + C_E + yaw_weight · (YAW_MAX − min(ω, YAW_MAX))
@@ -73,8 +74,14 @@ def cost_turn(s: Summary, v_tgt: jax.Array | float, yaw_weight: float, c0: float
     return _eqn1(s, 100.0 * jnp.abs(speed - v_tgt) + s.cost_of_transport + turn, c0, min_distance)
 
 
-def cost_heading(s: Summary, v_tgt: jax.Array | float, yaw_weight: float, heading_tgt: float,
-                 c0: float = C0, min_distance: float = 0.0) -> jax.Array:
+def cost_heading(
+    s: Summary,
+    v_tgt: jax.Array | float,
+    yaw_weight: float,
+    heading_tgt: float,
+    c0: float = C0,
+    min_distance: float = 0.0,
+) -> jax.Array:
     """Direction change (spec §8, unsteady behaviours): branch (c) of eqn (1) becomes
 
         J_c = 100 | ‖v_avg‖ − v_tgt | + C_E + yaw_weight · max(0, ψ_tgt − Δψ)
@@ -90,8 +97,14 @@ def cost_heading(s: Summary, v_tgt: jax.Array | float, yaw_weight: float, headin
     return _eqn1(s, 100.0 * jnp.abs(speed - v_tgt) + s.cost_of_transport + short, c0, min_distance)
 
 
-def cost_for(kind: str, s: Summary, v_tgt: float, yaw_weight: float = 0.0, heading_tgt_deg: float = 0.0,
-             min_distance: float = 0.0) -> jax.Array:
+def cost_for(
+    kind: str,
+    s: Summary,
+    v_tgt: float,
+    yaw_weight: float = 0.0,
+    heading_tgt_deg: float = 0.0,
+    min_distance: float = 0.0,
+) -> jax.Array:
     """The configured objective (``evaluation.cost``; ``heading_tgt_deg`` only for "heading";
     ``min_distance``: ``evaluation.min_distance``, see :func:`_eqn1`)."""
     if kind == "turn":

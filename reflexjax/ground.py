@@ -60,8 +60,9 @@ class GroundParams:
             if not (isinstance(v, float | int) and np.isfinite(v) and v > 0):
                 raise UserError(f"{where} ground_{name} must be a positive finite number, got {v}")
         if self.mu_slide > self.mu_stick:
-            raise UserError(f"{where} ground_mu_slide ({self.mu_slide}) must not exceed "
-                            f"ground_mu_stick ({self.mu_stick})")
+            raise UserError(
+                f"{where} ground_mu_slide ({self.mu_slide}) must not exceed ground_mu_stick ({self.mu_stick})"
+            )
 
 
 @struct.dataclass
@@ -85,8 +86,12 @@ class GroundState:
 
 
 def init_state() -> GroundState:
-    return GroundState(stick=jnp.zeros((2, 4), bool), anchor=jnp.zeros((2, 4, 2)), force=jnp.zeros((2, 4, 3)),
-                       depth=jnp.full((2, 4), -1.0))
+    return GroundState(
+        stick=jnp.zeros((2, 4), bool),
+        anchor=jnp.zeros((2, 4, 2)),
+        force=jnp.zeros((2, 4, 3)),
+        depth=jnp.full((2, 4), -1.0),
+    )
 
 
 # --- terrain as a height function -------------------------------------------------------------------------
@@ -204,9 +209,15 @@ class JointTerms:
         return JointTerms(tau=z, c=z, sign=z)
 
 
-def contact_step(p: GroundParams, ps: PointSet, m: mjx.Model, d: mjx.Data, state: GroundState,
-                 terrain: tuple[jax.Array, jax.Array, jax.Array, jax.Array], joints: JointTerms | None = None
-                 ) -> tuple[jax.Array, GroundState, jax.Array]:
+def contact_step(
+    p: GroundParams,
+    ps: PointSet,
+    m: mjx.Model,
+    d: mjx.Data,
+    state: GroundState,
+    terrain: tuple[jax.Array, jax.Array, jax.Array, jax.Array],
+    joints: JointTerms | None = None,
+) -> tuple[jax.Array, GroundState, jax.Array]:
     """The ground's part of one step, after ``mjx.forward`` (contacts and constraints disabled).
 
     Returns the total acceleration ``qacc`` (smooth + ground + ``joints``) for ``mjx.euler``, the new

@@ -41,20 +41,38 @@ LOG_NAME = "log.jsonl"
 CKPT_DIR = "checkpoints"
 _CKPT_RE = re.compile(r"gen_(\d{6,})")  # a complete checkpoint's folder name (not .tmp / .del / .damaged)
 #: host-record keys every checkpoint has, with their types
-_HOST_KEYS = {"generation": int, "restart": int, "population": int, "gen_in_restart": int,
-              "best_cost": (int, float), "best_params": list, "wall_s": (int, float)}
+_HOST_KEYS = {
+    "generation": int,
+    "restart": int,
+    "population": int,
+    "gen_in_restart": int,
+    "best_cost": (int, float),
+    "best_params": list,
+    "wall_s": (int, float),
+}
 
 
 def rollout_config(cfg: Config) -> RolloutConfig:
     e = cfg.evaluation
-    return RolloutConfig(duration=e.duration, muscle_substeps=cfg.body.muscle_substeps,
-                         muscle_unroll=cfg.body.muscle_unroll, chunk=e.chunk,
-                         m4_wiring=cfg.controller.m4_wiring, metabolic=e.metabolic, fall_height=e.fall_height,
-                         switch_time=cfg.schedule.switch_time)
+    return RolloutConfig(
+        duration=e.duration,
+        muscle_substeps=cfg.body.muscle_substeps,
+        muscle_unroll=cfg.body.muscle_unroll,
+        chunk=e.chunk,
+        m4_wiring=cfg.controller.m4_wiring,
+        metabolic=e.metabolic,
+        fall_height=e.fall_height,
+        switch_time=cfg.schedule.switch_time,
+    )
 
 
-def build_rollout(cfg: Config, duration: float | None = None, n_tiles: int | None = None,
-                  n_obstacles: int | None = None, tile_contact: str | None = None) -> Rollout:
+def build_rollout(
+    cfg: Config,
+    duration: float | None = None,
+    n_tiles: int | None = None,
+    n_obstacles: int | None = None,
+    tile_contact: str | None = None,
+) -> Rollout:
     """The body and rollout of a config (``duration`` overrides the evaluation length; ``n_tiles`` > 1,
     ``n_obstacles`` and ``tile_contact`` force terrain tiles / obstacle boxes / the tiles' contact mode,
     as a sweep that mixes terrains needs)."""
@@ -62,8 +80,13 @@ def build_rollout(cfg: Config, duration: float | None = None, n_tiles: int | Non
         n_tiles = cfg.terrain.n_tiles() if cfg.terrain.uses_tiles else 1
     if n_obstacles is None:
         n_obstacles = len(cfg.terrain.obstacle_x) if cfg.terrain.kind == "obstacles" else 0
-    body = load_body(cfg.body.variant, cfg.body.settings(), tiles=n_tiles > 1, n_obstacles=n_obstacles,
-                     tile_contact=tile_contact or cfg.terrain.contact)
+    body = load_body(
+        cfg.body.variant,
+        cfg.body.settings(),
+        tiles=n_tiles > 1,
+        n_obstacles=n_obstacles,
+        tile_contact=tile_contact or cfg.terrain.contact,
+    )
     rc = rollout_config(cfg)
     if duration is not None:
         rc = dataclasses.replace(rc, duration=duration)
@@ -82,8 +105,9 @@ def initial_raw(cfg: Config) -> np.ndarray:
     if cfg.controller.asymmetric:
         return np.broadcast_to(raw, (2, prm.N_PARAMS)).reshape(-1).copy()
     if raw.ndim == 2:
-        raise UserError(f"{p}: separate left/right sets cannot seed a symmetric optimisation "
-                        "(set [controller] asymmetric = true)")
+        raise UserError(
+            f"{p}: separate left/right sets cannot seed a symmetric optimisation (set [controller] asymmetric = true)"
+        )
     return raw
 
 
@@ -104,8 +128,7 @@ def make_strategy(cfg: Config, population: int, x0: jax.Array):
         p = s.default_params.replace(std_init=o.sigma0)
     else:
         pop = population + (population % 2)
-        s = Open_ES(pop, x0, optimizer=optax.adam(o.learning_rate),
-                    std_schedule=optax.constant_schedule(o.sigma0))
+        s = Open_ES(pop, x0, optimizer=optax.adam(o.learning_rate), std_schedule=optax.constant_schedule(o.sigma0))
         p = s.default_params
     return s, p
 
@@ -146,17 +169,21 @@ class Optimizer:
         self.rollout = rollout or build_rollout(cfg)
         self.world = world or self.rollout.make_world_fn(cfg.run.devices)
         self.n_scen = cfg.evaluation.scenarios
-        self.scns = scn_mod.for_config(cfg.terrain, cfg.evaluation.speed_offsets(), self.rollout.n_tiles,
-                                       self.rollout.n_obstacles)
+        self.scns = scn_mod.for_config(
+            cfg.terrain, cfg.evaluation.speed_offsets(), self.rollout.n_tiles, self.rollout.n_obstacles
+        )
         self.asym = cfg.controller.asymmetric
         self.sched = cfg.schedule if cfg.schedule.active else None
         if self.sched is not None:
             if not self.sched.before:
-                raise UserError(f"{cfg.source}: [schedule] before: name the parameter file of the gait "
-                                "before the change")
+                raise UserError(
+                    f"{cfg.source}: [schedule] before: name the parameter file of the gait before the change"
+                )
             if self.sched.steps < 1:
-                raise UserError(f"{cfg.source}: [schedule] steps = 0 leaves nothing to optimise "
-                                "(evaluate the direct switch with `reflexjax evaluate`)")
+                raise UserError(
+                    f"{cfg.source}: [schedule] steps = 0 leaves nothing to optimise "
+                    "(evaluate the direct switch with `reflexjax evaluate`)"
+                )
             before, after = (jnp.asarray(prm.load_json(q), jnp.float32) for q in schedule_paths(cfg))
             if before.ndim != 1 or after.ndim != 1:
                 raise UserError(f"{cfg.source}: [schedule] before/after must be symmetric sets of 82")
@@ -192,8 +219,9 @@ class Optimizer:
         raw = self._split(x)
         if self.sched is None:
             return raw
-        before, after = (jnp.broadcast_to(jnp.asarray(e, raw.dtype), (*raw.shape[:-2], 1, prm.N_PARAMS))
-                         for e in self._ends)
+        before, after = (
+            jnp.broadcast_to(jnp.asarray(e, raw.dtype), (*raw.shape[:-2], 1, prm.N_PARAMS)) for e in self._ends
+        )
         return jnp.concatenate([before, raw, after], axis=-2)
 
     def worlds(self, pop: jax.Array):
@@ -249,8 +277,9 @@ class Optimizer:
         key = jax.random.fold_in(jax.random.fold_in(jax.random.key(self.cfg.run.seed), restart), 10**6)
         # strong types: evosax's init leaves some scalars weakly typed and tell returns them strong, which
         # would compile the generation function twice (≈ 35 s on the GPU per run start)
-        return jax.tree.map(lambda x: jnp.array(x, dtype=x.dtype) if isinstance(x, jax.Array) else x,
-                            strat.init(key, mean, sparams))
+        return jax.tree.map(
+            lambda x: jnp.array(x, dtype=x.dtype) if isinstance(x, jax.Array) else x, strat.init(key, mean, sparams)
+        )
 
     def key(self, restart: int, generation: int) -> jax.Array:
         return jax.random.fold_in(jax.random.fold_in(jax.random.key(self.cfg.run.seed), restart), generation)
@@ -286,8 +315,10 @@ class Optimizer:
             shutil.rmtree(tmp, ignore_errors=True)
             last = self.latest_checkpoint()
             keep = f"the checkpoint of generation {int(last.name[4:])} is intact" if last else "no checkpoint yet"
-            raise rf.FolderError(f"{d}: cannot write the checkpoint of generation {g} ({_io_reason(err)}); "
-                                 f"{keep}; fix that and continue with --resume") from None
+            raise rf.FolderError(
+                f"{d}: cannot write the checkpoint of generation {g} ({_io_reason(err)}); "
+                f"{keep}; fix that and continue with --resume"
+            ) from None
         for old in self._checkpoint_dirs()[2:]:  # keep the last two
             gone = old.with_name(old.name + ".del")
             try:
@@ -301,8 +332,11 @@ class Optimizer:
         d = self._ckpt_path()
         if not d.is_dir():
             return []
-        return sorted((p for p in d.iterdir() if _CKPT_RE.fullmatch(p.name) and p.is_dir()),
-                      key=lambda p: int(p.name[4:]), reverse=True)
+        return sorted(
+            (p for p in d.iterdir() if _CKPT_RE.fullmatch(p.name) and p.is_dir()),
+            key=lambda p: int(p.name[4:]),
+            reverse=True,
+        )
 
     def latest_checkpoint(self) -> Path | None:
         cands = [p for p in self._checkpoint_dirs() if (p / "host.json").is_file()]
@@ -342,8 +376,12 @@ class Optimizer:
     def settings(self) -> dict[str, Any]:
         """What fixes a run's samples: population, seed, strategy and search dimensions (resume checks them)."""
         o = self.cfg.optimizer
-        return {"population": o.population, "seed": self.cfg.run.seed, "strategy": o.strategy,
-                "dimensions": int(np.size(self.x0))}
+        return {
+            "population": o.population,
+            "seed": self.cfg.run.seed,
+            "strategy": o.strategy,
+            "dimensions": int(np.size(self.x0)),
+        }
 
     def _check_settings(self, host: dict[str, Any]) -> None:
         """Refuse to resume a run whose population, seed, strategy or dimensions differ from the checkpoint's."""
@@ -351,17 +389,22 @@ class Optimizer:
         if not old:  # a checkpoint from before settings were recorded: the run's config.json
             try:
                 rec = json.loads((self.out / "config.json").read_text())
-                old = {"population": rec["optimizer"]["population"], "seed": rec["run"]["seed"],
-                       "strategy": rec["optimizer"]["strategy"]}
+                old = {
+                    "population": rec["optimizer"]["population"],
+                    "seed": rec["run"]["seed"],
+                    "strategy": rec["optimizer"]["strategy"],
+                }
             except (OSError, ValueError, KeyError, TypeError):
                 old = {}
             old["dimensions"] = len(host["best_params"])
         new = self.settings()
         diff = [f"{k} {old[k]!r} -> {new[k]!r}" for k in new if k in old and old[k] != new[k]]
         if diff:
-            raise UserError(f"{self.out}: cannot resume with changed {', '.join(diff)} (the checkpoint holds "
-                            "the old run); restore the setting, or start a new run with another --out or "
-                            "--overwrite")
+            raise UserError(
+                f"{self.out}: cannot resume with changed {', '.join(diff)} (the checkpoint holds "
+                "the old run); restore the setting, or start a new run with another --out or "
+                "--overwrite"
+            )
 
     def _resume_point(self):
         """(host, state) of the newest intact checkpoint, or None; damaged newer ones are renamed
@@ -377,8 +420,11 @@ class Optimizer:
                     path.rename(bad)
                 except OSError:
                     bad = path
-                print(f"reflexjax: warning: {path} is damaged ({err}); set aside as {bad.name}, trying the "
-                      "previous checkpoint", file=sys.stderr)
+                print(
+                    f"reflexjax: warning: {path} is damaged ({err}); set aside as {bad.name}, trying the "
+                    "previous checkpoint",
+                    file=sys.stderr,
+                )
         return None
 
     # -- main loop -------------------------------------------------------------------------------------
@@ -392,10 +438,19 @@ class Optimizer:
         else:
             lk.release()  # one hold per Optimizer
         log_path = self.out / LOG_NAME
-        host = {"generation": 0, "restart": 0, "population": o.population, "gen_in_restart": 0,
-                "best_cost": float("inf"), "best_params": np.asarray(self.x0).tolist(), "wall_s": 0.0,
-                "best_restart_cost": float("inf"), "stagnant": 0, "restart_small_budget": 0,
-                "settings": self.settings()}
+        host = {
+            "generation": 0,
+            "restart": 0,
+            "population": o.population,
+            "gen_in_restart": 0,
+            "best_cost": float("inf"),
+            "best_params": np.asarray(self.x0).tolist(),
+            "wall_s": 0.0,
+            "best_restart_cost": float("inf"),
+            "stagnant": 0,
+            "restart_small_budget": 0,
+            "settings": self.settings(),
+        }
         state = None
         if resume:
             loaded = self._resume_point()
@@ -407,9 +462,11 @@ class Optimizer:
                 self._note_changes(host)
                 host.setdefault("settings", self.settings())
             elif rf.started(self.out):
-                raise rf.FolderError(f"{self._ckpt_path()}: no intact checkpoint to resume from, but the run has "
-                                     f"started ({rf.describe(self.out)}); nothing was changed; start over with "
-                                     "--overwrite (moves it aside)")
+                raise rf.FolderError(
+                    f"{self._ckpt_path()}: no intact checkpoint to resume from, but the run has "
+                    f"started ({rf.describe(self.out)}); nothing was changed; start over with "
+                    "--overwrite (moves it aside)"
+                )
             else:
                 print(f"no checkpoint in {self._ckpt_path()}; starting fresh", file=sys.stderr)
                 resume = False
@@ -427,19 +484,25 @@ class Optimizer:
         if changed and np.isfinite(host["best_cost"]):
             # costs of the old objective do not rank against the new one: forget the best value (keep
             # its parameters as the incumbent), so that the first generation under the new one sets it
-            print(f"{self.out.name}: objective changed since the checkpoint ({', '.join(changed)}); "
-                  "best cost so far reset", file=sys.stderr)
+            print(
+                f"{self.out.name}: objective changed since the checkpoint ({', '.join(changed)}); "
+                "best cost so far reset",
+                file=sys.stderr,
+            )
             host["best_cost"] = float("inf")
             host["best_restart_cost"] = float("inf")
-            host.setdefault("objective_changes", []).append(
-                {"generation": host["generation"], "changed": changed})
+            host.setdefault("objective_changes", []).append({"generation": host["generation"], "changed": changed})
         other = setting_changes(rec, self.cfg.to_dict())
         if other:
-            print(f"{self.out.name}: resumed at generation {host['generation']} with changed "
-                  + ", ".join(f"{k} {a!r} -> {b!r}" for k, (a, b) in other.items())
-                  + " (recorded as config_changes in summary.json)", file=sys.stderr)
+            print(
+                f"{self.out.name}: resumed at generation {host['generation']} with changed "
+                + ", ".join(f"{k} {a!r} -> {b!r}" for k, (a, b) in other.items())
+                + " (recorded as config_changes in summary.json)",
+                file=sys.stderr,
+            )
             host.setdefault("config_changes", []).append(
-                {"generation": host["generation"], "changed": {k: list(v) for k, v in other.items()}})
+                {"generation": host["generation"], "changed": {k: list(v) for k, v in other.items()}}
+            )
 
     def record(self, host, state, pop, fit, summ, wall: float, total: int):
         """Log one finished generation, maybe restart, maybe checkpoint; returns (state, stats). In a sweep
@@ -474,8 +537,15 @@ class Optimizer:
         """All generations run, or the target reached under ``stop_at_target``."""
         return host["generation"] >= total or "target_generation" in host
 
-    def run(self, generations: int | None = None, resume: bool = False, progress: bool | None = None,
-            stop_after: int | None = None, finish: bool = True, overwrite: bool = False) -> dict[str, Any]:
+    def run(
+        self,
+        generations: int | None = None,
+        resume: bool = False,
+        progress: bool | None = None,
+        stop_after: int | None = None,
+        finish: bool = True,
+        overwrite: bool = False,
+    ) -> dict[str, Any]:
         """Run (or resume) the optimisation; returns the summary dict. ``stop_after`` interrupts after
         that many generations of this call (tests use it to simulate a crash); ``finish=False`` skips the
         final selection (run it later with ``--resume``); ``overwrite`` moves an old run in the folder aside.
@@ -483,8 +553,12 @@ class Optimizer:
         SIGINT / SIGTERM (:class:`StopRequest`) stop after the current generation with a checkpoint, or
         between two candidates of the final selection, which then waits for ``--resume``."""
         total = generations if generations is not None else self.cfg.optimizer.generations
-        check_memory(self.rollout, self.cfg.optimizer.population * self.n_scen, self.cfg.run.devices,
-                     f"{self.cfg.source}: [optimizer] population {self.cfg.optimizer.population}")
+        check_memory(
+            self.rollout,
+            self.cfg.optimizer.population * self.n_scen,
+            self.cfg.run.devices,
+            f"{self.cfg.source}: [optimizer] population {self.cfg.optimizer.population}",
+        )
         try:
             with StopRequest() as stop:
                 host, state = self.start(resume, overwrite)
@@ -541,11 +615,18 @@ class Optimizer:
         std = np.asarray(state.std)
         steps = float(np.asarray(summ.steps_executed).sum())
         return GenStats(
-            generation=gen_no, best=float(fit[i]), median=float(np.median(fit)), sigma=float(np.mean(std)),
-            fallen=int(np.asarray(summ.fell).sum()), steady=int(np.asarray(summ.steady).sum()),
+            generation=gen_no,
+            best=float(fit[i]),
+            median=float(np.median(fit)),
+            sigma=float(np.mean(std)),
+            fallen=int(np.asarray(summ.fell).sum()),
+            steady=int(np.asarray(summ.steady).sum()),
             best_speed=float(np.asarray(summ.speed)[i]),
             best_cot=nan_safe(float(np.asarray(summ.cost_of_transport)[i])),
-            wall_s=wall, steps_per_s=steps / max(wall, 1e-9), restart=host["restart"], population=len(fit),
+            wall_s=wall,
+            steps_per_s=steps / max(wall, 1e-9),
+            restart=host["restart"],
+            population=len(fit),
             device=device_name(),
         )
 
@@ -573,8 +654,9 @@ class Optimizer:
         host["stagnant"] = 0
         host["_reset"] = True
 
-    def select_final(self, host: dict[str, Any], state=None, stop: StopRequest | None = None
-                     ) -> tuple[np.ndarray, Summary, str, list[dict[str, Any]]]:
+    def select_final(
+        self, host: dict[str, Any], state=None, stop: StopRequest | None = None
+    ) -> tuple[np.ndarray, Summary, str, list[dict[str, Any]]]:
         """Re-evaluate candidates one world at a time — exactly as ``reflexjax evaluate`` will — and keep one.
 
         Candidates: the best so far, the distribution mean, the last generation's best three, and
@@ -609,8 +691,9 @@ class Optimizer:
                 cands += [(f"sample{k}_{i}", p) for i, p in enumerate(pop)]
         every = o.final_scenarios == "all" and self.n_scen > 1
         if every:  # the run's S scenarios, for the final rollout's tile and obstacle counts
-            fn_all = rollout.make_batch_fn(scenarios=scn_mod.for_config(
-                self.cfg.terrain, e.speed_offsets(), rollout.n_tiles, rollout.n_obstacles))
+            fn_all = rollout.make_batch_fn(
+                scenarios=scn_mod.for_config(self.cfg.terrain, e.speed_offsets(), rollout.n_tiles, rollout.n_obstacles)
+            )
         rows, scored = [], []
         for name, p in cands:
             if stop is not None and stop.signal is not None:
@@ -621,8 +704,14 @@ class Optimizer:
             s = evaluate_raw(rollout, raw, fn)
             c = float(self.cost(jax.tree.map(jnp.asarray, s)))
             ok = bool(s.steady) and abs(float(s.speed) - self.v_tgt) <= o.final_speed_tol
-            row = {"candidate": name, "cost": c, "steady": bool(s.steady), "fell": bool(s.fell),
-                   "speed_mps": float(s.speed), "within_speed_tol": ok}
+            row = {
+                "candidate": name,
+                "cost": c,
+                "steady": bool(s.steady),
+                "fell": bool(s.fell),
+                "speed_mps": float(s.speed),
+                "within_speed_tol": ok,
+            }
             key = (not ok, c)
             if every:
                 sa = fn_all(jnp.asarray(raw, jnp.float32)[None])
@@ -630,11 +719,16 @@ class Optimizer:
                 fit = float(self.fitness(costs[None])[0])
                 steady, speed = np.asarray(sa.steady), np.asarray(sa.speed)
                 ok_all = bool(steady.all() and (np.abs(speed - self.v_tgt) <= o.final_speed_tol).all())
-                row.update({"scenario_fitness": fit, "scenario_costs": [float(x) for x in np.asarray(costs)],
-                            "scenarios_steady": int(steady.sum()),
-                            "scenarios_fell": int(np.asarray(sa.fell).sum()),
-                            "scenario_distance_m": [float(d) for d in np.asarray(sa.distance)],
-                            "within_speed_tol_all": ok_all})
+                row.update(
+                    {
+                        "scenario_fitness": fit,
+                        "scenario_costs": [float(x) for x in np.asarray(costs)],
+                        "scenarios_steady": int(steady.sum()),
+                        "scenarios_fell": int(np.asarray(sa.fell).sum()),
+                        "scenario_distance_m": [float(d) for d in np.asarray(sa.distance)],
+                        "within_speed_tol_all": ok_all,
+                    }
+                )
                 key = (not ok_all, fit)
             rows.append(row)
             scored.append((key, raw, s, name))
@@ -653,23 +747,35 @@ class Optimizer:
         """The final selection; writes best_params.json and summary.json (atomically, in that order)."""
         e = self.cfg.evaluation
         best, s, chosen, rows = self.select_final(host, state, stop)
-        meta = {"source": "reflexjax optimize", "config_file": self.cfg.source, "generations": host["generation"],
-                "cost": float(self.cost(jax.tree.map(jnp.asarray, s))),
-                "candidate": chosen, "config": self.cfg.to_dict()}
+        meta = {
+            "source": "reflexjax optimize",
+            "config_file": self.cfg.source,
+            "generations": host["generation"],
+            "cost": float(self.cost(jax.tree.map(jnp.asarray, s))),
+            "candidate": chosen,
+            "config": self.cfg.to_dict(),
+        }
         for k in ("objective_changes", "config_changes"):
             if host.get(k):
                 meta[k] = host[k]
-        prm.save_json(self.out / "best_params.json", prm.snap_to_bounds(best), meta=meta,
-                      sequence=self.sched is not None)
+        prm.save_json(
+            self.out / "best_params.json", prm.snap_to_bounds(best), meta=meta, sequence=self.sched is not None
+        )
         summary = {
             **evaluation_summary(s, e),
             "metabolic_model": self.cfg.evaluation.metabolic,
-            "generations": host["generation"], "population": self.cfg.optimizer.population,
-            "strategy": self.cfg.optimizer.strategy, "restarts": host["restart"],
-            "wall_time_s": host["wall_s"], "optimisation_devices": host.get("devices", []),
-            "final_selection_device": device_name(), "config": self.cfg.source,
-            "best_cost_during_run": host["best_cost"], "selected_candidate": chosen,
-            "final_scenarios": self.cfg.optimizer.final_scenarios if self.n_scen > 1 else "first", "candidates": rows,
+            "generations": host["generation"],
+            "population": self.cfg.optimizer.population,
+            "strategy": self.cfg.optimizer.strategy,
+            "restarts": host["restart"],
+            "wall_time_s": host["wall_s"],
+            "optimisation_devices": host.get("devices", []),
+            "final_selection_device": device_name(),
+            "config": self.cfg.source,
+            "best_cost_during_run": host["best_cost"],
+            "selected_candidate": chosen,
+            "final_scenarios": self.cfg.optimizer.final_scenarios if self.n_scen > 1 else "first",
+            "candidates": rows,
         }
         if self.cfg.optimizer.stop_at_target:
             summary["target_generation"] = host.get("target_generation")
@@ -757,8 +863,10 @@ class StopRequest:
             _say(f"reflexjax: {name} again: stopping now; continue with --resume (from the last checkpoint)")
             os._exit(130)
         self.signal = name
-        _say(f"reflexjax: {name}: stopping after this generation with a checkpoint "
-             "(again: stop now, back to the last checkpoint)")
+        _say(
+            f"reflexjax: {name}: stopping after this generation with a checkpoint "
+            "(again: stop now, back to the last checkpoint)"
+        )
 
     def __exit__(self, *exc: Any) -> None:
         for s, h in self._old.items():
@@ -789,14 +897,22 @@ def objective_changes(old_config: Path, new: dict[str, Any]) -> list[str]:
             continue
         # a key the record lacks (added to reflexjax since) had its default value then
         a = {**(default.get(sec) or {}), **a}
-        out += [f"{sec}.{k}" for k in sorted(set(a) | set(b))
-                if (sec, k) not in _NOT_OBJECTIVE_KEYS and a.get(k) != b.get(k)]
+        out += [
+            f"{sec}.{k}"
+            for k in sorted(set(a) | set(b))
+            if (sec, k) not in _NOT_OBJECTIVE_KEYS and a.get(k) != b.get(k)
+        ]
     return out
 
 
 # keys a resume may change without a record: run length, checkpointing and pure performance knobs
-_UNRECORDED = {("optimizer", "generations"), ("optimizer", "checkpoint_every"), ("run", "devices"),
-               ("run", "name"), ("body", "muscle_unroll")}
+_UNRECORDED = {
+    ("optimizer", "generations"),
+    ("optimizer", "checkpoint_every"),
+    ("run", "devices"),
+    ("run", "name"),
+    ("body", "muscle_unroll"),
+}
 # keys a resume may not change (checked against the checkpoint by Optimizer._check_settings)
 _FIXED = {("optimizer", "population"), ("run", "seed"), ("optimizer", "strategy")}
 
@@ -833,8 +949,12 @@ def _io_reason(err: BaseException) -> str:
             break
         seen = nxt
     text = str(err).splitlines()[0] if str(err) else type(err).__name__
-    for needle, why in (("No space left", "the disk is full"), ("Read-only file system", "read-only file system"),
-                        ("Disk quota", "the disk quota is exhausted"), ("name too long", "file name too long")):
+    for needle, why in (
+        ("No space left", "the disk is full"),
+        ("Read-only file system", "read-only file system"),
+        ("Disk quota", "the disk quota is exhausted"),
+        ("name too long", "file name too long"),
+    ):
         if needle in str(err):
             return why
     return text[:200]
@@ -856,7 +976,7 @@ def world_bytes(rollout: Rollout) -> int:
 
 def device_memory(devices: int = 1) -> int | None:
     """Memory of the first ``devices`` JAX devices (bytes; host RAM for the CPU), or None if unknown."""
-    devs = jax.devices()[:max(1, devices)]
+    devs = jax.devices()[: max(1, devices)]
     if devs[0].platform == "cpu":
         try:
             return int(os.sysconf("SC_PHYS_PAGES") * os.sysconf("SC_PAGE_SIZE"))
@@ -883,8 +1003,10 @@ def check_memory(rollout: Rollout, worlds: int, devices: int, what: str) -> None
     need = worlds * world_bytes(rollout) * WORLD_MEMORY_FACTOR
     if need > 0.9 * avail:
         fit = max(0, int(0.9 * avail // (world_bytes(rollout) * WORLD_MEMORY_FACTOR)))
-        raise UserError(f"{what}: {worlds} worlds per generation need about {_gb(need)} of memory, "
-                        f"{jax.devices()[0].platform} has {_gb(avail)} (at most about {fit} worlds fit)")
+        raise UserError(
+            f"{what}: {worlds} worlds per generation need about {_gb(need)} of memory, "
+            f"{jax.devices()[0].platform} has {_gb(avail)} (at most about {fit} worlds fit)"
+        )
 
 
 def _gb(n: float) -> str:
@@ -903,8 +1025,14 @@ def evaluate_raw(rollout: Rollout, raw: np.ndarray | jax.Array, fn=None) -> Summ
     return jax.tree.map(lambda a: np.asarray(a)[0], s)
 
 
-def summary_dict(s: Summary, v_tgt: float, cost_kind: str = "eqn1", yaw_weight: float = 0.0,
-                 heading_tgt: float = 0.0, min_distance: float = 0.0) -> dict[str, Any]:
+def summary_dict(
+    s: Summary,
+    v_tgt: float,
+    cost_kind: str = "eqn1",
+    yaw_weight: float = 0.0,
+    heading_tgt: float = 0.0,
+    min_distance: float = 0.0,
+) -> dict[str, Any]:
     """The JSON record of one evaluation (``reflexjax evaluate --json``)."""
     cost = float(cost_for(cost_kind, jax.tree.map(jnp.asarray, s), v_tgt, yaw_weight, heading_tgt, min_distance))
     yaw_rate = float(np.asarray(s.yaw_rate))
@@ -913,12 +1041,24 @@ def summary_dict(s: Summary, v_tgt: float, cost_kind: str = "eqn1", yaw_weight: 
     f = lambda x: nan_safe(float(np.asarray(x)))
 
     return {
-        "fell": bool(s.fell), "diverged": bool(s.diverged), "fall_time_s": f(s.fall_time) if bool(s.fell) else None,
-        "distance_m": f(s.distance), "duration_s": f(s.duration), "steady": bool(s.steady),
-        "steps": int(s.steps), "speed_mps": f(s.speed), "v_avg_mps": [f(v) for v in np.asarray(s.v_avg)],
-        "cost_of_transport": f(s.cost_of_transport), "cot_total": f(s.cot_total), "energy_J": f(s.energy),
-        "d_steady_m": f(s.d_steady), "cost": cost, "cost_branch": _branch_name(cost), "v_tgt": v_tgt,
-        "yaw_rate_rad_s": f(yaw_rate), "heading_change_deg": f(np.degrees(np.asarray(s.heading_change))),
+        "fell": bool(s.fell),
+        "diverged": bool(s.diverged),
+        "fall_time_s": f(s.fall_time) if bool(s.fell) else None,
+        "distance_m": f(s.distance),
+        "duration_s": f(s.duration),
+        "steady": bool(s.steady),
+        "steps": int(s.steps),
+        "speed_mps": f(s.speed),
+        "v_avg_mps": [f(v) for v in np.asarray(s.v_avg)],
+        "cost_of_transport": f(s.cost_of_transport),
+        "cot_total": f(s.cot_total),
+        "energy_J": f(s.energy),
+        "d_steady_m": f(s.d_steady),
+        "cost": cost,
+        "cost_branch": _branch_name(cost),
+        "v_tgt": v_tgt,
+        "yaw_rate_rad_s": f(yaw_rate),
+        "heading_change_deg": f(np.degrees(np.asarray(s.heading_change))),
         "walking_direction_deg": f(np.degrees(np.asarray(s.walk_direction))) if bool(s.steady) else None,
         "turn_radius_m": (nan_safe(speed / abs(yaw_rate)) if bool(s.steady) and abs(yaw_rate) > 1e-3 else None),
     }
@@ -944,22 +1084,32 @@ class _Progress:
         if self.tty:
             from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
 
-            self.p = Progress(TextColumn("[bold]gen {task.completed}/{task.total}"), BarColumn(),
-                              TextColumn("{task.fields[info]}"), TimeElapsedColumn(), TimeRemainingColumn())
+            self.p = Progress(
+                TextColumn("[bold]gen {task.completed}/{task.total}"),
+                BarColumn(),
+                TextColumn("{task.fields[info]}"),
+                TimeElapsedColumn(),
+                TimeRemainingColumn(),
+            )
             self.p.start()
             self.task = self.p.add_task("opt", total=total, completed=start, info="")
 
     def update(self, s: GenStats, best_so_far: float) -> None:
-        info = (f"best {best_so_far:.4g} med {s.median:.4g} σ {s.sigma:.3g} fell {s.fallen}/{s.population} "
-                f"steady {s.steady} v {s.best_speed:.2f}")
+        info = (
+            f"best {best_so_far:.4g} med {s.median:.4g} σ {s.sigma:.3g} fell {s.fallen}/{s.population} "
+            f"steady {s.steady} v {s.best_speed:.2f}"
+        )
         if self.tty:
             self.p.update(self.task, completed=s.generation, info=info)
         else:
             el = time.perf_counter() - self.t0
             rate = el / max(s.generation - self.start, 1)
             eta = rate * (self.total - s.generation)
-            print(f"gen {s.generation}/{self.total} {info} wall {s.wall_s:.2f}s eta {eta:.0f}s",
-                  file=sys.stderr, flush=True)
+            print(
+                f"gen {s.generation}/{self.total} {info} wall {s.wall_s:.2f}s eta {eta:.0f}s",
+                file=sys.stderr,
+                flush=True,
+            )
 
     def close(self) -> None:
         if self.tty:

@@ -435,8 +435,7 @@ def validate(raw: np.ndarray | Sequence[Any], source: str = "parameters") -> np.
                 raise UserError(f"{source}: parameter {s.name}{side} is not finite ({x})")
             if not s.lower <= x <= s.upper:
                 raise UserError(
-                    f"{source}: parameter {s.name}{side} = {x:g} is outside its bounds "
-                    f"[{s.lower:g}, {s.upper:g}]"
+                    f"{source}: parameter {s.name}{side} = {x:g} is outside its bounds [{s.lower:g}, {s.upper:g}]"
                 )
     return p
 
@@ -584,8 +583,9 @@ def _named(row: np.ndarray) -> dict[str, float]:
     return {n: float(x) for n, x in zip(NAMES, row, strict=True)}
 
 
-def _document(raw: np.ndarray | Sequence[Any], meta: Mapping[str, Any] | None,
-              sequence: bool = False) -> dict[str, Any]:
+def _document(
+    raw: np.ndarray | Sequence[Any], meta: Mapping[str, Any] | None, sequence: bool = False
+) -> dict[str, Any]:
     """The ``reflexjax-params-1`` document for a validated raw array (a (K, 82) ``sequence``: a schedule)."""
     if sequence:
         seq = validate_sequence(raw, "parameter sequence to save")
@@ -628,7 +628,9 @@ def load_sequence(path: str | os.PathLike[str]) -> np.ndarray:
 
 
 def save_json(
-    path: str | os.PathLike[str], raw: np.ndarray | Sequence[Any], meta: Mapping[str, Any] | None = None,
+    path: str | os.PathLike[str],
+    raw: np.ndarray | Sequence[Any],
+    meta: Mapping[str, Any] | None = None,
     sequence: bool = False,
 ) -> None:
     """Write raw (82,) or (2, 82) as ``{"format", "params", ["params_right"], "meta"}`` (atomic replace).

@@ -83,9 +83,16 @@ def frame_indices(t: np.ndarray, fps: int) -> np.ndarray:
     return np.where(take_prev, prev, idx)
 
 
-def render_trace(body: Any, trace: Any, out_path: str | os.PathLike[str], fps: int = 30, width: int = 640,
-                 height: int = 480, backends: Sequence[str] | None = None,
-                 camera: str = CAMERA) -> RenderInfo:
+def render_trace(
+    body: Any,
+    trace: Any,
+    out_path: str | os.PathLike[str],
+    fps: int = 30,
+    width: int = 640,
+    height: int = 480,
+    backends: Sequence[str] | None = None,
+    camera: str = CAMERA,
+) -> RenderInfo:
     """Replay ``trace.qpos`` (rows at ``trace.t``) of ``body`` (a :class:`~reflexjax.body.Body`) into an MP4.
 
     Raises :class:`RenderUnavailable` when no backend in ``backends`` (default :func:`gl_backends`) can
@@ -112,16 +119,30 @@ def render_trace(body: Any, trace: Any, out_path: str | os.PathLike[str], fps: i
         model_path = Path(tmp) / "model.mjb"
         mujoco.mj_saveModel(body.mj_model, str(model_path), None)
         np.save(Path(tmp) / "qpos.npy", rows)
-        job = {"model": str(model_path), "qpos": str(Path(tmp) / "qpos.npy"), "out": str(out.resolve()),
-               "fps": fps, "width": width, "height": height, "camera": camera}
+        job = {
+            "model": str(model_path),
+            "qpos": str(Path(tmp) / "qpos.npy"),
+            "out": str(out.resolve()),
+            "fps": fps,
+            "width": width,
+            "height": height,
+            "camera": camera,
+        }
         job_path = Path(tmp) / "job.json"
         job_path.write_text(json.dumps(job))
-        for backend in (backends if backends is not None else gl_backends()):
+        for backend in backends if backends is not None else gl_backends():
             t0 = time.perf_counter()
             rc, log = _run_worker(backend, job_path, timeout=120 + 2 * len(rows))
             if rc == 0:
-                return RenderInfo(path=out, backend=backend, frames=len(rows), fps=fps, width=width,
-                                  height=height, seconds=time.perf_counter() - t0)
+                return RenderInfo(
+                    path=out,
+                    backend=backend,
+                    frames=len(rows),
+                    fps=fps,
+                    width=width,
+                    height=height,
+                    seconds=time.perf_counter() - t0,
+                )
             if _GL_OK in log:  # the context worked: a real rendering/encoding failure
                 raise RenderError(f"render with MUJOCO_GL={backend} failed: {_last_line(log)}")
             tried.append(f"{backend} ({_missing_library(backend) or _last_line(log)})")
@@ -145,9 +166,15 @@ def _run_worker(backend: str, job_path: Path, timeout: float) -> tuple[int, str]
     try:
         # close_fds=False lets CPython use posix_spawn (no fork of this multithreaded JAX process);
         # its own descriptors are non-inheritable anyway (PEP 446)
-        p = subprocess.run([sys.executable, "-m", "reflexjax.render", "_worker", str(job_path)],
-                           stdin=subprocess.DEVNULL, capture_output=True, text=True, timeout=timeout, env=env,
-                           close_fds=False)
+        p = subprocess.run(
+            [sys.executable, "-m", "reflexjax.render", "_worker", str(job_path)],
+            stdin=subprocess.DEVNULL,
+            capture_output=True,
+            text=True,
+            timeout=timeout,
+            env=env,
+            close_fds=False,
+        )
     except subprocess.TimeoutExpired:
         return 124, f"timed out after {timeout:.0f} s"
     signal = f"\nkilled by signal {-p.returncode}" if p.returncode < 0 else ""
@@ -193,8 +220,9 @@ def _worker(job_path: str) -> int:
     import imageio.v2 as iio
 
     rows = np.load(job["qpos"])
-    writer = iio.get_writer(job["out"], fps=int(job["fps"]), codec="libx264", quality=7, macro_block_size=8,
-                            ffmpeg_log_level="error")
+    writer = iio.get_writer(
+        job["out"], fps=int(job["fps"]), codec="libx264", quality=7, macro_block_size=8, ffmpeg_log_level="error"
+    )
     try:
         for q in rows:
             data.qpos[:] = q
@@ -223,14 +251,15 @@ def render_command(params: str, out: str, config: str | None, duration: float | 
     res = run_trace(cfg, raw, duration)
     path = Path(out) if str(out).lower().endswith(".mp4") else Path(out) / "walk.mp4"
     info = render_trace(res.rollout.body, res.trace, path)
-    print(f"wrote {info.path} ({info.frames} frames at {info.fps} fps, {info.width}x{info.height}, "
-          f"MUJOCO_GL={info.backend}, {info.seconds:.1f} s)")
+    print(
+        f"wrote {info.path} ({info.frames} frames at {info.fps} fps, {info.width}x{info.height}, "
+        f"MUJOCO_GL={info.backend}, {info.seconds:.1f} s)"
+    )
     return 0
 
 
 if __name__ == "__main__":
     if len(sys.argv) == 3 and sys.argv[1] == "_worker":
         sys.exit(_worker(sys.argv[2]))
-    print("usage: python -m reflexjax.render _worker JOB.json (internal: use `reflexjax render`)",
-          file=sys.stderr)
+    print("usage: python -m reflexjax.render _worker JOB.json (internal: use `reflexjax render`)", file=sys.stderr)
     sys.exit(2)

@@ -161,9 +161,14 @@ class CycleAverage:
         return float(self.pct[below[0]]) if below.size else float("nan")
 
 
-def normalise_cycle(t: np.ndarray, signals: Mapping[str, np.ndarray], cycles: Sequence[Cycle],
-                    t_from: float = T_FROM, last: int | None = None, demean: Sequence[str] = DEMEAN
-                    ) -> CycleAverage:
+def normalise_cycle(
+    t: np.ndarray,
+    signals: Mapping[str, np.ndarray],
+    cycles: Sequence[Cycle],
+    t_from: float = T_FROM,
+    last: int | None = None,
+    demean: Sequence[str] = DEMEAN,
+) -> CycleAverage:
     """Resample every signal (rows at times ``t``) onto 0–100 % of each cycle and average.
 
     Uses the last ``last`` (default: all) complete cycles that start at or after ``t_from``. With no such
@@ -180,29 +185,32 @@ def normalise_cycle(t: np.ndarray, signals: Mapping[str, np.ndarray], cycles: Se
         note = f"mean of the last {len(used)} of {len(late)} complete cycles after {t_from:g} s"
     elif cycles:
         used = cycles if last is None else cycles[-last:]
-        note = (f"fewer than one complete cycle after {t_from:g} s: mean of {len(used)} complete cycle(s) "
-                f"from {used[0].t0:.2f} s (start-up transient included)")
+        note = (
+            f"fewer than one complete cycle after {t_from:g} s: mean of {len(used)} complete cycle(s) "
+            f"from {used[0].t0:.2f} s (start-up transient included)"
+        )
     else:
         partial = True
         if len(t) < 2:
             raise UserError("report: the trace has fewer than two rows; simulate longer")
         used = [Cycle(0, len(t) - 1, float(t[0]), float(t[-1]))]
-        note = (f"no complete gait cycle in the {t[-1] - t[0]:.2f} s record: the whole record is stretched "
-                "onto 0–100 % (not a gait cycle)")
+        note = (
+            f"no complete gait cycle in the {t[-1] - t[0]:.2f} s record: the whole record is stretched "
+            "onto 0–100 % (not a gait cycle)"
+        )
     mean: dict[str, np.ndarray] = {}
     sd: dict[str, np.ndarray] = {}
     for key, x in signals.items():
         x = np.asarray(x, float)
         rows = []
         for c in used:
-            seg_t, seg = t[c.i0:c.i1 + 1], x[c.i0:c.i1 + 1]
+            seg_t, seg = t[c.i0 : c.i1 + 1], x[c.i0 : c.i1 + 1]
             y = np.interp(c.t0 + PCT / 100.0 * (c.t1 - c.t0), seg_t, seg)
             rows.append(y - np.mean(y) if key in demean else y)
         arr = np.stack(rows)
         mean[key] = arr.mean(axis=0)
         sd[key] = arr.std(axis=0)
-    return CycleAverage(pct=PCT.copy(), mean=mean, sd=sd, used=used, n_complete=len(cycles), partial=partial,
-                        note=note)
+    return CycleAverage(pct=PCT.copy(), mean=mean, sd=sd, used=used, n_complete=len(cycles), partial=partial, note=note)
 
 
 def cycle_signals(trace: Any, mass: float, leg: int = 0) -> dict[str, np.ndarray]:
@@ -288,7 +296,10 @@ def rollout_key(cfg: Any, duration: float) -> Any:
     from reflexjax.config import OptCfg, RunCfg
 
     return dataclasses.replace(
-        cfg, run=RunCfg(), optimizer=OptCfg(), source="",
+        cfg,
+        run=RunCfg(),
+        optimizer=OptCfg(),
+        source="",
         controller=dataclasses.replace(cfg.controller, init_params="default"),
         evaluation=dataclasses.replace(cfg.evaluation, duration=float(duration), v_tgt=0.0),
     )
@@ -329,8 +340,7 @@ def check_duration(duration: float | None, default: float) -> float:
     return d
 
 
-def run_trace(cfg: Any, raw: np.ndarray, duration: float | None = None, status: Status | None = None
-              ) -> TraceRun:
+def run_trace(cfg: Any, raw: np.ndarray, duration: float | None = None, status: Status | None = None) -> TraceRun:
     """Simulate ``raw`` under ``cfg`` for ``duration`` s (default: the config's) and record a trace."""
     import jax
     import jax.numpy as jnp
@@ -356,12 +366,12 @@ def run_trace(cfg: Any, raw: np.ndarray, duration: float | None = None, status: 
     alive[0] = True
     tr = jax.tree.map(lambda a: a[alive], tr)
     n_sets = int(x.shape[0]) if ro.switch_steps else 1
-    return TraceRun(rollout=ro, summary=summ, trace=tr, every=every, compile_s=t1 - t0, run_s=t2 - t1,
-                    n_sets=n_sets)
+    return TraceRun(rollout=ro, summary=summ, trace=tr, every=every, compile_s=t1 - t0, run_s=t2 - t1, n_sets=n_sets)
 
 
-def transition_steps(trace: Any, switch_time: float, n_sets: int, min_swing: float = MIN_SWING
-                     ) -> list[dict[str, float]]:
+def transition_steps(
+    trace: Any, switch_time: float, n_sets: int, min_swing: float = MIN_SWING
+) -> list[dict[str, float]]:
     """Step-by-step record of a [schedule] run (docs/unsteady.md): one row per step between heel strikes of
     either foot, with the parameter set in use, the step's mean CoM speed and the path direction (deg,
     left > 0) of the CoM over the stride (two steps) ending with this step — per step, the lateral sway and
@@ -380,9 +390,15 @@ def transition_steps(trace: Any, switch_time: float, n_sets: int, min_swing: flo
             k = min(k + 1, n_sets - 1)
         dt = t[b] - t[a]
         d = com[b] - com[hs[i - 1] if i > 0 else a]
-        rows.append({"t_start_s": float(t[a]), "duration_s": float(dt), "set": k,
-                     "speed_mps": float(np.linalg.norm(com[b] - com[a]) / max(dt, 1e-9)),
-                     "direction_deg": float(np.degrees(np.arctan2(d[1], d[0])))})
+        rows.append(
+            {
+                "t_start_s": float(t[a]),
+                "duration_s": float(dt),
+                "set": k,
+                "speed_mps": float(np.linalg.norm(com[b] - com[a]) / max(dt, 1e-9)),
+                "direction_deg": float(np.degrees(np.arctan2(d[1], d[0]))),
+            }
+        )
     return rows
 
 
@@ -420,22 +436,31 @@ def _caption(avg: CycleAverage, leg: int, reference: bool = True) -> str:
     if avg.partial:
         parts = [f"{LEG_NAMES[leg]} leg: NO complete gait cycle, whole record stretched onto 0–100 %"]
     else:
-        parts = [f"{LEG_NAMES[leg]} leg, mean{' ± SD' if reference else ''} of {avg.n_used} cycle(s)",
-                 f"shaded: stance (0–{avg.toe_off_pct:.0f} %)"]
+        parts = [
+            f"{LEG_NAMES[leg]} leg, mean{' ± SD' if reference else ''} of {avg.n_used} cycle(s)",
+            f"shaded: stance (0–{avg.toe_off_pct:.0f} %)",
+        ]
     if reference:
         parts.append(f"grey: {REF_SOURCE}")
     return "; ".join(parts)
 
 
-def _mech_figure(path: Path, avg: CycleAverage, panels: Sequence[tuple[str, str, str]], ncols: int,
-                 r: Mapping[str, float], leg: int, title: str) -> None:
+def _mech_figure(
+    path: Path,
+    avg: CycleAverage,
+    panels: Sequence[tuple[str, str, str]],
+    ncols: int,
+    r: Mapping[str, float],
+    leg: int,
+    title: str,
+) -> None:
     plt = _plt()
     nrows = math.ceil(len(panels) / ncols)
     fig, axes = plt.subplots(nrows, ncols, figsize=(3.2 * ncols, 2.6 * nrows + 0.6), squeeze=False)
     flat = axes.ravel()
     for ax, (key, ttl, unit) in zip(flat, panels, strict=False):
         _panel(ax, avg, key, ttl, unit, r)
-    for ax in flat[len(panels):]:
+    for ax in flat[len(panels) :]:
         ax.axis("off")
     for ax in axes[-1]:
         ax.set_xlabel("gait cycle (%)", fontsize=8)
@@ -445,7 +470,7 @@ def _mech_figure(path: Path, avg: CycleAverage, panels: Sequence[tuple[str, str,
         if len(h) > len(handles):
             handles, labels = h, lab
     fig.suptitle(f"{title}\n{_caption(avg, leg)}", fontsize=9)
-    spare = flat[len(panels):]
+    spare = flat[len(panels) :]
     if len(spare):  # an unused panel holds the legend
         spare[0].legend(handles, labels, loc="center", fontsize=9, frameon=False)
         fig.tight_layout()
@@ -478,8 +503,11 @@ def _transition_figure(path: Path, trace: Any, steps: Sequence[Mapping[str, floa
     for ax in (a1, a2):
         ax.axvline(switch_time, color="r", ls="--", lw=1)
         ax.grid(alpha=0.3)
-    a1.set_title(f"parameter schedule: set 0 until {switch_time:g} s (red), then one set per step "
-                 "(shading: set index, dark = early)", fontsize=9)
+    a1.set_title(
+        f"parameter schedule: set 0 until {switch_time:g} s (red), then one set per step "
+        "(shading: set index, dark = early)",
+        fontsize=9,
+    )
     fig.tight_layout()
     fig.savefig(path, dpi=110)
     plt.close(fig)
@@ -518,15 +546,23 @@ def _activation_figure(path: Path, avg: CycleAverage, leg: int) -> None:
     from matplotlib.lines import Line2D
     from matplotlib.patches import Patch
 
-    handles = [Line2D([], [], color="k", lw=1.4, label="activation A"),
-               Patch(color="0.8", label="prestim S0")]
+    handles = [Line2D([], [], color="k", lw=1.4, label="activation A"), Patch(color="0.8", label="prestim S0")]
     handles += [Patch(color=colors(k), label=f"M{k + 1}") for k in range(10)]
-    legend_ax.legend(handles=handles, loc="center", fontsize=8, ncol=2, frameon=False,
-                     title="stacked: contribution to the stimulation")
+    legend_ax.legend(
+        handles=handles,
+        loc="center",
+        fontsize=8,
+        ncol=2,
+        frameon=False,
+        title="stacked: contribution to the stimulation",
+    )
     for ax in axes[-1]:
         ax.set_xlabel("gait cycle (%)", fontsize=8)
-    fig.suptitle(f"muscle activation and reflex-module contributions (cf. paper Figs 4–5)\n"
-                 f"{_caption(avg, leg, reference=False)}", fontsize=10)
+    fig.suptitle(
+        f"muscle activation and reflex-module contributions (cf. paper Figs 4–5)\n"
+        f"{_caption(avg, leg, reference=False)}",
+        fontsize=10,
+    )
     fig.tight_layout()
     fig.savefig(path, dpi=110)
     plt.close(fig)
@@ -551,9 +587,15 @@ Y_CLIP = 1.5  # activation panels: transient contributions beyond this are cut o
 FIGURES = ("kinematics.png", "torques.png", "grf.png", "activations.png")
 
 
-def write_report(out: str | Path, run: TraceRun, evaluation: EvalCfg, leg: int = 0,
-                 meta: Mapping[str, Any] | None = None, t_from: float = T_FROM,
-                 last: int | None = None) -> Report:
+def write_report(
+    out: str | Path,
+    run: TraceRun,
+    evaluation: EvalCfg,
+    leg: int = 0,
+    meta: Mapping[str, Any] | None = None,
+    t_from: float = T_FROM,
+    last: int | None = None,
+) -> Report:
     """Write the four figures, ``summary.md`` and ``cycle.csv`` of a traced rollout into ``out``.
 
     ``evaluation`` is the config's ``[evaluation]`` table: the summary's cost is scored with its cost kind,
@@ -605,33 +647,56 @@ def _fmt(v: Any) -> str:
     return "–" if v is None else str(v)
 
 
-def _write_markdown(path: Path, run: TraceRun, avg: CycleAverage, r: Mapping[str, float],
-                    ev: Mapping[str, Any], leg: int, meta: Mapping[str, Any],
-                    steps: Sequence[Mapping[str, float]] | None = None) -> None:
+def _write_markdown(
+    path: Path,
+    run: TraceRun,
+    avg: CycleAverage,
+    r: Mapping[str, float],
+    ev: Mapping[str, Any],
+    leg: int,
+    meta: Mapping[str, Any],
+    steps: Sequence[Mapping[str, float]] | None = None,
+) -> None:
     tr = run.trace
     t = np.asarray(tr.t)
     hs = heel_strikes(t, np.asarray(tr.contact)[:, leg], float(run.rollout.cfg.min_swing))
     lines = ["# reflexjax gait report", ""]
     for k, v in meta.items():
         lines.append(f"* **{k}**: {v}")
-    lines += [f"* **recorded**: {t[0]:.3f}–{t[-1]:.3f} s, one row every {run.every} control steps "
-              f"({run.every * run.rollout.dt * 1e3:g} ms)",
-              f"* **wall time**: compile {run.compile_s:.1f} s, simulate {run.run_s:.2f} s", "",
-              "## Evaluation", "", "| quantity | value |", "|---|---|"]
+    lines += [
+        f"* **recorded**: {t[0]:.3f}–{t[-1]:.3f} s, one row every {run.every} control steps "
+        f"({run.every * run.rollout.dt * 1e3:g} ms)",
+        f"* **wall time**: compile {run.compile_s:.1f} s, simulate {run.run_s:.2f} s",
+        "",
+        "## Evaluation",
+        "",
+        "| quantity | value |",
+        "|---|---|",
+    ]
     lines += [f"| {k} | {_fmt(v)} |" for k, v in ev.items()]
     dur = [c.duration for c in avg.used]
-    lines += ["", f"## Gait cycle ({LEG_NAMES[leg]} leg)", "",
-              f"* heel strikes: {len(hs)}; complete cycles: {avg.n_complete}; averaged: "
-              f"{0 if avg.partial else avg.n_used}",
-              f"* {avg.note}"]
+    lines += [
+        "",
+        f"## Gait cycle ({LEG_NAMES[leg]} leg)",
+        "",
+        f"* heel strikes: {len(hs)}; complete cycles: {avg.n_complete}; averaged: {0 if avg.partial else avg.n_used}",
+        f"* {avg.note}",
+    ]
     if not avg.partial:
-        lines += [f"* cycle duration: {np.mean(dur):.3f} ± {np.std(dur):.3f} s "
-                  f"(cadence {120.0 / np.mean(dur):.0f} steps/min)"]
-    lines += [f"* stance: {avg.stance_pct:.1f} % of the cycle (toe-off at {avg.toe_off_pct:.0f} %; "
-              "paper and human ≈ 60 %)", "",
-              "## Correlation with the human reference", "",
-              f"Pearson R of the model's mean curve against {REF_SOURCE} at 0, 10, …, 100 % of the cycle "
-              "(see docs/report.md for the provenance).", "", "| curve | R |", "|---|---|"]
+        lines += [
+            f"* cycle duration: {np.mean(dur):.3f} ± {np.std(dur):.3f} s (cadence {120.0 / np.mean(dur):.0f} steps/min)"
+        ]
+    lines += [
+        f"* stance: {avg.stance_pct:.1f} % of the cycle (toe-off at {avg.toe_off_pct:.0f} %; paper and human ≈ 60 %)",
+        "",
+        "## Correlation with the human reference",
+        "",
+        f"Pearson R of the model's mean curve against {REF_SOURCE} at 0, 10, …, 100 % of the cycle "
+        "(see docs/report.md for the provenance).",
+        "",
+        "| curve | R |",
+        "|---|---|",
+    ]
     lines += [f"| {short_name(k)} | {_fmt(v)} |" for k, v in r.items()]
     if avg.partial:
         lines += ["", "*No complete gait cycle: these R values compare a stretched record, not a cycle.*"]
@@ -639,11 +704,19 @@ def _write_markdown(path: Path, run: TraceRun, avg: CycleAverage, r: Mapping[str
     lines += [f"![{f}]({f})" for f in FIGURES]
     lines += ["", "`cycle.csv` holds every normalised curve (mean over the cycles used, `_sd` = SD).", ""]
     if steps is not None:
-        lines += ["## Parameter schedule, step by step", "", "![transition.png](transition.png)", "",
-                  "| step start (s) | duration (s) | set | speed (m/s) | path direction over the stride (deg) |",
-                  "|---|---|---|---|---|"]
-        lines += [f"| {q['t_start_s']:.2f} | {q['duration_s']:.3f} | {q['set']} | {q['speed_mps']:.3f} | "
-                  f"{q['direction_deg']:.1f} |" for q in steps]
+        lines += [
+            "## Parameter schedule, step by step",
+            "",
+            "![transition.png](transition.png)",
+            "",
+            "| step start (s) | duration (s) | set | speed (m/s) | path direction over the stride (deg) |",
+            "|---|---|---|---|---|",
+        ]
+        lines += [
+            f"| {q['t_start_s']:.2f} | {q['duration_s']:.3f} | {q['set']} | {q['speed_mps']:.3f} | "
+            f"{q['direction_deg']:.1f} |"
+            for q in steps
+        ]
         lines.append("")
     path.write_text("\n".join(lines))
 
@@ -712,8 +785,9 @@ def report_command(source: str, out: str, config: str | None, duration: float | 
     """``reflexjax report SOURCE --out DIR``: one traced rollout → figures, summary.md, cycle.csv."""
     raw, cfg, params = load_source(source, config)
     run = run_trace(cfg, raw, duration)
-    rep = write_report(out, run, cfg.evaluation, meta={"params": params, "config": cfg.source,
-                                                             "duration_s": run.rollout.cfg.duration})
+    rep = write_report(
+        out, run, cfg.evaluation, meta={"params": params, "config": cfg.source, "duration_s": run.rollout.cfg.duration}
+    )
     _print_report(rep)
     return 0
 
@@ -754,8 +828,9 @@ class Status:
             from rich.progress import Progress, SpinnerColumn, TextColumn, TimeElapsedColumn
 
             con = Console(stderr=True)
-            with Progress(SpinnerColumn(), TextColumn("{task.description}"), TimeElapsedColumn(), console=con,
-                          transient=True) as prog:
+            with Progress(
+                SpinnerColumn(), TextColumn("{task.description}"), TimeElapsedColumn(), console=con, transient=True
+            ) as prog:
                 prog.add_task(text, total=None)
                 yield
             con.print(f"[green]✓[/] {text} [dim]({time.perf_counter() - t0:.1f} s)[/]")
@@ -813,23 +888,37 @@ def demo_command(out: str, duration: float) -> int:
         evaluated = evaluate_raw(run.rollout, raw)
     summary: dict[str, Any] = {
         **evaluation_summary(evaluated, cfg.evaluation),
-        "traced_run": {k: v for k, v in evaluation_summary(run.summary, cfg.evaluation).items()
-                       if k in ("fell", "steady", "speed_mps", "cost_of_transport", "distance_m")},
-        "metabolic_model": cfg.evaluation.metabolic, "params": label, "shipped_gait": shipped,
+        "traced_run": {
+            k: v
+            for k, v in evaluation_summary(run.summary, cfg.evaluation).items()
+            if k in ("fell", "steady", "speed_mps", "cost_of_transport", "distance_m")
+        },
+        "metabolic_model": cfg.evaluation.metabolic,
+        "params": label,
+        "shipped_gait": shipped,
         "config": cfg.source,
-        "simulated_s": run.rollout.cfg.duration, "device": device_name(),
+        "simulated_s": run.rollout.cfg.duration,
+        "device": device_name(),
         "wall_time_s": {"compile": run.compile_s, "simulate": run.run_s},
     }
     summary_path = out_dir / "summary.json"
     summary_path.write_text(json_text(summary))
     status = Status()
     with status.stage("writing the gait-cycle report"):
-        meta = {"params": label, "config": cfg.source, "duration_s": run.rollout.cfg.duration,
-                "device": summary["device"]}
+        meta = {
+            "params": label,
+            "config": cfg.source,
+            "duration_s": run.rollout.cfg.duration,
+            "device": summary["device"],
+        }
         rep = write_report(out_dir, run, cfg.evaluation, meta=meta)
-    summary["report"] = {"dir": str(out_dir), "cycles": rep.average.n_used if not rep.average.partial else 0,
-                         "note": rep.average.note, "stance_pct": rep.average.stance_pct,
-                         "r_vs_human": rep.r}
+    summary["report"] = {
+        "dir": str(out_dir),
+        "cycles": rep.average.n_used if not rep.average.partial else 0,
+        "note": rep.average.note,
+        "stance_pct": rep.average.stance_pct,
+        "r_vs_human": rep.r,
+    }
     video = out_dir / "walk.mp4"
     try:
         with status.stage("rendering walk.mp4"):
@@ -869,9 +958,11 @@ def json_text(obj: Any) -> str:
 def _print_demo(summary: Mapping[str, Any], rep: Report, summary_path: Path, video: Path) -> None:
     s = summary
     fell = f"fell at {s['fall_time_s']:.2f} s" if s["fell"] else "did not fall"
-    print(f"demo: {s['simulated_s']:g} s simulated on {s['device']}: {fell}, {s['distance_m']:.2f} m, "
-          f"speed {s['speed_mps']:.2f} m/s, CoT {s['cost_of_transport']:.2f} J/(kg m), steady {s['steady']}, "
-          f"cost {s['cost']:.4g}")
+    print(
+        f"demo: {s['simulated_s']:g} s simulated on {s['device']}: {fell}, {s['distance_m']:.2f} m, "
+        f"speed {s['speed_mps']:.2f} m/s, CoT {s['cost_of_transport']:.2f} J/(kg m), steady {s['steady']}, "
+        f"cost {s['cost']:.4g}"
+    )
     print(f"  summary   {summary_path}")
     print(f"  report    {rep.out / 'summary.md'} (+ {', '.join(FIGURES)}, cycle.csv)")
     r = s["render"]

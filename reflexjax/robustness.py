@@ -54,13 +54,22 @@ ROUGH_TILE = 0.5  # m per constant-height patch
 TRACK_LENGTH = 70.0  # m of heightfield (from terrain.X_START); static grid shared by every height
 CROSS_MARGIN = 1.0  # m beyond the rough end that the CoM must pass
 PUSH_WINDOW = 0.2  # s, the paper's fixed push window
-CONTACT_NOTE = {"box": "patch edges are vertical walls a foot can hit",
-                "point": "each foot sphere meets the ground height under its centre, as in the paper"}
+CONTACT_NOTE = {
+    "box": "patch edges are vertical walls a foot can hit",
+    "point": "each foot sphere meets the ground height under its centre, as in the paper",
+}
 
 
 def _trial_terrain(h_m: float, contact: str = "box") -> tr.TerrainCfg:
-    return tr.TerrainCfg(kind="rough", rough_height=h_m, start=ROUGH_START, rough_length=ROUGH_LENGTH,
-                         tile=ROUGH_TILE, length=TRACK_LENGTH, contact=contact)
+    return tr.TerrainCfg(
+        kind="rough",
+        rough_height=h_m,
+        start=ROUGH_START,
+        rough_length=ROUGH_LENGTH,
+        tile=ROUGH_TILE,
+        length=TRACK_LENGTH,
+        contact=contact,
+    )
 
 
 def x_cross() -> float:
@@ -149,8 +158,11 @@ class _Timed:
         rec = {"worlds": n, "compile_s": t1 - t0, "run_s": t2 - t1, "sim_s": self.sim_s}
         self.calls.append(rec)
         if verbose:
-            print(f"[{self.label}] one batched call: {n} worlds × {self.sim_s:.2f} s simulated, "
-                  f"compile {rec['compile_s']:.1f} s, run {rec['run_s']:.1f} s ({_device()})", flush=True)
+            print(
+                f"[{self.label}] one batched call: {n} worlds × {self.sim_s:.2f} s simulated, "
+                f"compile {rec['compile_s']:.1f} s, run {rec['run_s']:.1f} s ({_device()})",
+                flush=True,
+            )
         return out
 
 
@@ -206,8 +218,9 @@ def wilson_interval(k: np.ndarray, n: int, z: float = 1.959964) -> tuple[np.ndar
 def terrain_profiles(heights_cm: Sequence[float], trials: int, seed: int = 0) -> np.ndarray:
     """Height profiles (H, K, ncol) in m on the test track's grid: trial k of height h uses seed + k."""
     t = _trial_terrain(0.0)
-    return np.stack([np.stack([tr.profile(t, seed=seed + k, rough_height=h / 100.0) for k in range(trials)])
-                     for h in heights_cm])
+    return np.stack(
+        [np.stack([tr.profile(t, seed=seed + k, rough_height=h / 100.0) for k in range(trials)]) for h in heights_cm]
+    )
 
 
 def default_terrain_duration(cfg: Any) -> float:
@@ -215,9 +228,16 @@ def default_terrain_duration(cfg: Any) -> float:
     return 40.0 / float(cfg.evaluation.v_tgt)
 
 
-def run_terrain(raw: np.ndarray, cfg: Any, heights_cm: Sequence[float] = tuple(PAPER_TERRAIN), trials: int = 20,
-                duration: float | None = None, seed: int = 0, verbose: bool = True,
-                contact: str | None = None) -> TerrainResult:
+def run_terrain(
+    raw: np.ndarray,
+    cfg: Any,
+    heights_cm: Sequence[float] = tuple(PAPER_TERRAIN),
+    trials: int = 20,
+    duration: float | None = None,
+    seed: int = 0,
+    verbose: bool = True,
+    contact: str | None = None,
+) -> TerrainResult:
     """Run every trial of every height in one batched call (spec §8, Table 1A). ``contact`` is the
     tiles' contact mode (terrain.CONTACTS; default the config's ``[terrain] contact``)."""
     from reflexjax.optimize import build_rollout
@@ -235,8 +255,9 @@ def run_terrain(raw: np.ndarray, cfg: Any, heights_cm: Sequence[float] = tuple(P
     ro = build_rollout(dataclasses.replace(cfg, terrain=t), duration=duration)
     prof = terrain_profiles(heights, trials, seed)  # (H, K, ncol)
     H, K = prof.shape[:2]
-    scns = sc.stack([ro.scenario(t, 0.0, seed=seed + k, rough_height=float(heights[i]) / 100.0)
-                     for i in range(H) for k in range(K)])
+    scns = sc.stack(
+        [ro.scenario(t, 0.0, seed=seed + k, rough_height=float(heights[i]) / 100.0) for i in range(H) for k in range(K)]
+    )
     fn = _Timed(ro.make_world_fn(), "terrain", ro.n_steps * ro.dt)
     s = fn(_batch_raw(raw, H * K), scns, verbose=verbose)
     x0 = initial_com_x(ro)
@@ -244,9 +265,17 @@ def run_terrain(raw: np.ndarray, cfg: Any, heights_cm: Sequence[float] = tuple(P
     fell = s.fell.reshape(H, K).astype(bool)
     xc = x_cross()
     return TerrainResult(
-        heights_cm=heights, seeds=seed + np.arange(K), duration=ro.n_steps * ro.dt, x0=x0, x_cross=xc,
-        distance=dist, fell=fell, fall_time=s.fall_time.reshape(H, K).astype(float),
-        crossed=(x0 + dist >= xc) & np.isfinite(dist), profile_max=np.abs(prof).max(axis=2), calls=fn.calls,
+        heights_cm=heights,
+        seeds=seed + np.arange(K),
+        duration=ro.n_steps * ro.dt,
+        x0=x0,
+        x_cross=xc,
+        distance=dist,
+        fell=fell,
+        fall_time=s.fall_time.reshape(H, K).astype(float),
+        crossed=(x0 + dist >= xc) & np.isfinite(dist),
+        profile_max=np.abs(prof).max(axis=2),
+        calls=fn.calls,
     )
 
 
@@ -264,32 +293,82 @@ def initial_com_x(ro: Any) -> float:
 def write_terrain(res: TerrainResult, out: str | Path, meta: dict[str, Any] | None = None) -> list[Path]:
     """``terrain.csv`` (per height), ``terrain_trials.csv`` (per trial), ``terrain.png``, ``terrain.json``."""
     out = _make_out(out)
-    f_sum, f_tr, f_png, f_js = (out / n for n in ("terrain.csv", "terrain_trials.csv", "terrain.png",
-                                                 "terrain.json"))
+    f_sum, f_tr, f_png, f_js = (out / n for n in ("terrain.csv", "terrain_trials.csv", "terrain.png", "terrain.json"))
     with f_sum.open("w", newline="") as fh:
         w = csv.writer(fh)
-        w.writerow(["height_cm", "trials", "crossed", "fell_before_crossing", "timeout", "fell_after_crossing",
-                    "survival_pct", "paper_pct", "mean_x_reached_m", "survival_ci95_lo_pct", "survival_ci95_hi_pct"])
+        w.writerow(
+            [
+                "height_cm",
+                "trials",
+                "crossed",
+                "fell_before_crossing",
+                "timeout",
+                "fell_after_crossing",
+                "survival_pct",
+                "paper_pct",
+                "mean_x_reached_m",
+                "survival_ci95_lo_pct",
+                "survival_ci95_hi_pct",
+            ]
+        )
         lo, hi = res.survival_ci95
         for i, h in enumerate(res.heights_cm):
             c, f = res.crossed[i], res.fell[i]
             paper = PAPER_TERRAIN.get(float(h))
-            w.writerow([f"{h:g}", c.size, int(c.sum()), int((f & ~c).sum()), int((~c & ~f).sum()),
-                        int((f & c).sum()),
-                        f"{100.0 * c.mean():.1f}", "" if paper is None else f"{paper:g}",
-                        f"{res.x0 + res.distance[i].mean():.3f}", f"{lo[i]:.1f}", f"{hi[i]:.1f}"])
+            w.writerow(
+                [
+                    f"{h:g}",
+                    c.size,
+                    int(c.sum()),
+                    int((f & ~c).sum()),
+                    int((~c & ~f).sum()),
+                    int((f & c).sum()),
+                    f"{100.0 * c.mean():.1f}",
+                    "" if paper is None else f"{paper:g}",
+                    f"{res.x0 + res.distance[i].mean():.3f}",
+                    f"{lo[i]:.1f}",
+                    f"{hi[i]:.1f}",
+                ]
+            )
     with f_tr.open("w", newline="") as fh:
         w = csv.writer(fh)
-        w.writerow(["height_cm", "trial", "seed", "crossed", "fell", "fall_time_s", "distance_m", "x_reached_m",
-                    "profile_max_abs_m"])
+        w.writerow(
+            [
+                "height_cm",
+                "trial",
+                "seed",
+                "crossed",
+                "fell",
+                "fall_time_s",
+                "distance_m",
+                "x_reached_m",
+                "profile_max_abs_m",
+            ]
+        )
         for i, h in enumerate(res.heights_cm):
             for k in range(res.crossed.shape[1]):
-                w.writerow([f"{h:g}", k, int(res.seeds[k]), int(res.crossed[i, k]), int(res.fell[i, k]),
-                            f"{res.fall_time[i, k]:.4f}", f"{res.distance[i, k]:.4f}",
-                            f"{res.x0 + res.distance[i, k]:.4f}", f"{res.profile_max[i, k]:.4f}"])
+                w.writerow(
+                    [
+                        f"{h:g}",
+                        k,
+                        int(res.seeds[k]),
+                        int(res.crossed[i, k]),
+                        int(res.fell[i, k]),
+                        f"{res.fall_time[i, k]:.4f}",
+                        f"{res.distance[i, k]:.4f}",
+                        f"{res.x0 + res.distance[i, k]:.4f}",
+                        f"{res.profile_max[i, k]:.4f}",
+                    ]
+                )
     _terrain_png(res, f_png)
-    info = {"x0_m": res.x0, "x_cross_m": res.x_cross, "duration_s": res.duration, "calls": res.calls,
-            "device": _device(), **(meta or {})}
+    info = {
+        "x0_m": res.x0,
+        "x_cross_m": res.x_cross,
+        "duration_s": res.duration,
+        "calls": res.calls,
+        "device": _device(),
+        **(meta or {}),
+    }
     f_js.write_text(json.dumps(info, indent=2))
     return [f_sum, f_tr, f_png, f_js]
 
@@ -320,18 +399,24 @@ def _terrain_png(res: TerrainResult, path: Path) -> None:
 
 def terrain_table(res: TerrainResult) -> str:
     """The printed table: ours beside the paper's."""
-    lines = [f"rough terrain (x {ROUGH_START:g}–{ROUGH_START + ROUGH_LENGTH:g} m, crossed = CoM past x = "
-             f"{res.x_cross:g} m within {res.duration:.1f} s)",
-             f"{'max step (cm)':>14} {'crossed':>8} {'fell':>5} {'timeout':>8} {'ours %':>7} {'paper %':>8} "
-             f"{'fell later':>10} {'95 % interval':>14}"]
+    lines = [
+        f"rough terrain (x {ROUGH_START:g}–{ROUGH_START + ROUGH_LENGTH:g} m, crossed = CoM past x = "
+        f"{res.x_cross:g} m within {res.duration:.1f} s)",
+        f"{'max step (cm)':>14} {'crossed':>8} {'fell':>5} {'timeout':>8} {'ours %':>7} {'paper %':>8} "
+        f"{'fell later':>10} {'95 % interval':>14}",
+    ]
     lo, hi = res.survival_ci95
     for i, h in enumerate(res.heights_cm):
         c, f = res.crossed[i], res.fell[i]
-        lines.append(f"{'±' + format(h, 'g'):>14} {int(c.sum()):>4}/{c.size:<3} {int((f & ~c).sum()):>5} "
-                     f"{int((~c & ~f).sum()):>8} {100 * c.mean():>7.0f} {_fmt(PAPER_TERRAIN.get(float(h))):>8} "
-                     f"{int((f & c).sum()):>10} {f'{lo[i]:.0f}–{hi[i]:.0f}':>14}")
-    lines.append("(crossed + fell + timeout = trials; 'fell later': crossed, then fell before the end; "
-                 "95 % interval: Wilson score interval of ours %)")
+        lines.append(
+            f"{'±' + format(h, 'g'):>14} {int(c.sum()):>4}/{c.size:<3} {int((f & ~c).sum()):>5} "
+            f"{int((~c & ~f).sum()):>8} {100 * c.mean():>7.0f} {_fmt(PAPER_TERRAIN.get(float(h))):>8} "
+            f"{int((f & c).sum()):>10} {f'{lo[i]:.0f}–{hi[i]:.0f}':>14}"
+        )
+    lines.append(
+        "(crossed + fell + timeout = trials; 'fell later': crossed, then fell before the end; "
+        "95 % interval: Wilson score interval of ours %)"
+    )
     return "\n".join(lines)
 
 
@@ -347,8 +432,17 @@ def terrain_command(a: argparse.Namespace) -> int:
     contact = a.contact or cfg.terrain.contact
     res = run_terrain(raw, cfg, heights, a.trials, a.duration, a.seed, contact=contact)
     print(f"tile contact: {contact} ({CONTACT_NOTE[contact]})")
-    files = write_terrain(res, a.out, {"params": a.params, "config": cfg.source, "seed": a.seed, "contact": contact,
-                                       "wall_s": time.perf_counter() - t0})
+    files = write_terrain(
+        res,
+        a.out,
+        {
+            "params": a.params,
+            "config": cfg.source,
+            "seed": a.seed,
+            "contact": contact,
+            "wall_s": time.perf_counter() - t0,
+        },
+    )
     print(terrain_table(res))
     print("wrote " + ", ".join(str(f) for f in files))
     return 0
@@ -390,8 +484,14 @@ def _baseline_fn(ro: Any, settle_steps: int, max_steps: int) -> Any:
             left = (m1.n_td > m0.n_td) & (leg == 0) & (new.t >= settle_steps) & m1.alive
             first, second = left & (k1 < 0), left & (k1 >= 0) & (k2 < 0)
             saved = jax.tree.map(lambda a, b: jnp.where(first, a, b), new, saved)
-            return (new, saved, jnp.where(first, new.t, k1), jnp.where(second, new.t, k2),
-                    jnp.where(first, m1.xy, x1), jnp.where(second, m1.xy, x2)), None
+            return (
+                new,
+                saved,
+                jnp.where(first, new.t, k1),
+                jnp.where(second, new.t, k2),
+                jnp.where(first, m1.xy, x1),
+                jnp.where(second, m1.xy, x2),
+            ), None
 
         def body(cc):
             c, k = cc
@@ -435,12 +535,17 @@ def find_cycle(ro: Any, raw: np.ndarray, settle: float, verbose: bool = True) ->
     saved, k1, k2, x1, x2, alive, t_end = out
     k1, k2, alive = int(k1), int(k2), bool(alive)
     if verbose:
-        print(f"[push] baseline: 1 world × {int(t_end) * dt:.2f} s simulated, compile + run "
-              f"{time.perf_counter() - t0:.1f} s", flush=True)
+        print(
+            f"[push] baseline: 1 world × {int(t_end) * dt:.2f} s simulated, compile + run "
+            f"{time.perf_counter() - t0:.1f} s",
+            flush=True,
+        )
     if k2 < 0:
         why = f"it fell at {int(t_end) * dt:.2f} s" if not alive else "fewer than two left heel strikes in 4 s"
-        raise UserError(f"push: no complete left gait cycle after {settle:g} s of unpushed walking ({why}); "
-                        "use a walking gait or a smaller --settle")
+        raise UserError(
+            f"push: no complete left gait cycle after {settle:g} s of unpushed walking ({why}); "
+            "use a walking gait or a smaller --settle"
+        )
     d = np.asarray(x2) - np.asarray(x1)
     return Cycle(t_hs=k1 * dt, period=(k2 - k1) * dt, heading=float(math.atan2(d[1], d[0]))), saved
 
@@ -461,10 +566,19 @@ class PushExperiment:
     ``heading``, default 0 = +x). A cell survives if it does not fall before its onset + ``post`` s.
     """
 
-    def __init__(self, raw: np.ndarray, cfg: Any, onsets_pct: Sequence[float] = PAPER_ONSETS,
-                 directions: Sequence[str] = DIRECTIONS, post: float = 5.0, settle: float = 5.0,
-                 t_hs: float | None = None, period: float | None = None, heading: float = 0.0,
-                 verbose: bool = True):
+    def __init__(
+        self,
+        raw: np.ndarray,
+        cfg: Any,
+        onsets_pct: Sequence[float] = PAPER_ONSETS,
+        directions: Sequence[str] = DIRECTIONS,
+        post: float = 5.0,
+        settle: float = 5.0,
+        t_hs: float | None = None,
+        period: float | None = None,
+        heading: float = 0.0,
+        verbose: bool = True,
+    ):
         from reflexjax.optimize import build_rollout
         from reflexjax.rollout import Rollout
 
@@ -504,11 +618,16 @@ class PushExperiment:
         self.window = self.n_win * dt
         self.unit = np.stack([direction_vector(d, c.heading) for _, d in self.cells])
         self.t_end = self.t_on + self.post
-        self.ro = Rollout(base.body, dataclasses.replace(base.cfg, duration=float(self.t_end.max()) + base.dt),
-                          self.cfg.initial, terrain=self.cfg.terrain)
+        self.ro = Rollout(
+            base.body,
+            dataclasses.replace(base.cfg, duration=float(self.t_end.max()) + base.dt),
+            self.cfg.initial,
+            terrain=self.cfg.terrain,
+        )
         self.base = self.ro.scenario()
-        self.fn = _Timed(_continue_fn(self.ro, self.ro.n_steps - self.k0), "push",
-                         (self.ro.n_steps - self.k0) * self.ro.dt)
+        self.fn = _Timed(
+            _continue_fn(self.ro, self.ro.n_steps - self.k0), "push", (self.ro.n_steps - self.k0) * self.ro.dt
+        )
         self.control_falls: list[float | None] = []  # per call: when the unpushed control world fell (None: never)
 
     def scenarios(self, impulses: np.ndarray) -> sc.Scenario:
@@ -516,11 +635,17 @@ class PushExperiment:
         [onset, onset + 0.2 s)."""
         f = np.asarray(impulses, float)[:, None] / self.window * self.unit
         dt = self.ro.dt
-        return sc.stack([self.base] + [
-            self.base.replace(push_force=jnp.asarray(f[i], jnp.float32),
-                              push_t0=jnp.asarray((self.k_on[i] - 0.5) * dt, jnp.float32),
-                              push_t1=jnp.asarray((self.k_on[i] + self.n_win - 0.5) * dt, jnp.float32))
-            for i in range(len(self.cells))])
+        return sc.stack(
+            [self.base]
+            + [
+                self.base.replace(
+                    push_force=jnp.asarray(f[i], jnp.float32),
+                    push_t0=jnp.asarray((self.k_on[i] - 0.5) * dt, jnp.float32),
+                    push_t1=jnp.asarray((self.k_on[i] + self.n_win - 0.5) * dt, jnp.float32),
+                )
+                for i in range(len(self.cells))
+            ]
+        )
 
     def survived(self, impulses: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """One batched call: (survived (C,) bool, fall time (C,) s or NaN) for the cells' impulses (N·s)."""
@@ -571,9 +696,20 @@ def bisect_pushes(exp: PushExperiment, iters: int = 8, max_impulse: float = 150.
         failed_any |= ~ok
         if exp.verbose:
             print(f"[push] round {r + 1}/{iters}: {int(ok.sum())}/{C} cells survived", flush=True)
-    return PushResult(cells=exp.cells, t_on=exp.t_on, cycle=exp.cycle, survived_ns=lo, failed_ns=hi,
-                      censored=~failed_any, iters=iters, max_impulse=float(max_impulse), post=exp.post,
-                      window=exp.window, calls=exp.fn.calls, control_falls=list(exp.control_falls))
+    return PushResult(
+        cells=exp.cells,
+        t_on=exp.t_on,
+        cycle=exp.cycle,
+        survived_ns=lo,
+        failed_ns=hi,
+        censored=~failed_any,
+        iters=iters,
+        max_impulse=float(max_impulse),
+        post=exp.post,
+        window=exp.window,
+        calls=exp.fn.calls,
+        control_falls=list(exp.control_falls),
+    )
 
 
 def _paper_push(pct: float, d: str) -> float | None:
@@ -586,17 +722,35 @@ def write_push(res: PushResult, out: str | Path, meta: dict[str, Any] | None = N
     f_csv, f_png, f_js = out / "push.csv", out / "push.png", out / "push.json"
     with f_csv.open("w", newline="") as fh:
         w = csv.writer(fh)
-        w.writerow(["onset_pct", "direction", "onset_s", "impulse_Ns", "force_N", "fall_impulse_Ns", "censored",
-                    "paper_Ns"])
+        w.writerow(
+            ["onset_pct", "direction", "onset_s", "impulse_Ns", "force_N", "fall_impulse_Ns", "censored", "paper_Ns"]
+        )
         for i, (p, d) in enumerate(res.cells):
             paper = _paper_push(p, d)
-            w.writerow([f"{p:g}", d, f"{res.t_on[i]:.4f}", f"{res.survived_ns[i]:.3f}",
-                        f"{res.survived_ns[i] / res.window:.2f}", f"{res.failed_ns[i]:.3f}", int(res.censored[i]),
-                        "" if paper is None else f"{paper:g}"])
+            w.writerow(
+                [
+                    f"{p:g}",
+                    d,
+                    f"{res.t_on[i]:.4f}",
+                    f"{res.survived_ns[i]:.3f}",
+                    f"{res.survived_ns[i] / res.window:.2f}",
+                    f"{res.failed_ns[i]:.3f}",
+                    int(res.censored[i]),
+                    "" if paper is None else f"{paper:g}",
+                ]
+            )
     _push_png(res, f_png)
-    info = {"cycle": dataclasses.asdict(res.cycle), "window_s": res.window, "post_s": res.post, "iters": res.iters,
-            "max_impulse_Ns": res.max_impulse, "control_falls_s": res.control_falls, "calls": res.calls,
-            "device": _device(), **(meta or {})}
+    info = {
+        "cycle": dataclasses.asdict(res.cycle),
+        "window_s": res.window,
+        "post_s": res.post,
+        "iters": res.iters,
+        "max_impulse_Ns": res.max_impulse,
+        "control_falls_s": res.control_falls,
+        "calls": res.calls,
+        "device": _device(),
+        **(meta or {}),
+    }
     f_js.write_text(json.dumps(info, indent=2))
     return [f_csv, f_png, f_js]
 
@@ -630,10 +784,12 @@ def push_table(res: PushResult) -> str:
     onsets = list(dict.fromkeys(p for p, _ in res.cells))
     dirs = list(dict.fromkeys(d for _, d in res.cells))
     c = res.cycle
-    lines = [f"pelvis push (N·s, ours / paper), cycle from left heel strike at {c.t_hs:.3f} s, period "
-             f"{c.period:.3f} s, heading {math.degrees(c.heading):.1f}°, resolution "
-             f"{res.max_impulse / 2 ** res.iters:.2g} N·s",
-             f"{'onset %':>10}" + "".join(f"{p:>14g}" for p in onsets)]
+    lines = [
+        f"pelvis push (N·s, ours / paper), cycle from left heel strike at {c.t_hs:.3f} s, period "
+        f"{c.period:.3f} s, heading {math.degrees(c.heading):.1f}°, resolution "
+        f"{res.max_impulse / 2**res.iters:.2g} N·s",
+        f"{'onset %':>10}" + "".join(f"{p:>14g}" for p in onsets),
+    ]
     for d in dirs:
         row = f"{d:>10}"
         for p in onsets:
@@ -643,8 +799,10 @@ def push_table(res: PushResult) -> str:
         lines.append(row)
     falls = [f for f in res.control_falls if f is not None]
     if falls:
-        lines.append(f"WARNING: the unpushed control world fell (at {min(falls):.2f} s) in {len(falls)} of "
-                     f"{len(res.control_falls)} calls: the gait is not steady enough for these numbers")
+        lines.append(
+            f"WARNING: the unpushed control world fell (at {min(falls):.2f} s) in {len(falls)} of "
+            f"{len(res.control_falls)} calls: the gait is not steady enough for these numbers"
+        )
     return "\n".join(lines)
 
 
@@ -681,8 +839,12 @@ def register(sub: Any) -> None:
     t.add_argument("--out", default="out/robustness_terrain")
     t.add_argument("--duration", type=float, help="simulated s per trial (default 40 m / v_tgt)")
     t.add_argument("--seed", type=int, default=0, help="terrain seed of trial 0 (trial k uses seed + k)")
-    t.add_argument("--contact", choices=tr.CONTACTS, help="tile contact: box (risers are walls) or point (ground "
-                   "height under each foot sphere, the paper's contact); default the config's [terrain] contact")
+    t.add_argument(
+        "--contact",
+        choices=tr.CONTACTS,
+        help="tile contact: box (risers are walls) or point (ground "
+        "height under each foot sphere, the paper's contact); default the config's [terrain] contact",
+    )
     t.set_defaults(func=terrain_command, fn=terrain_command)
     p = rs.add_parser("push", help="largest pelvis impulse survived per onset and direction (Table 1B)")
     p.add_argument("params", help="parameter file (JSON)")
@@ -692,8 +854,12 @@ def register(sub: Any) -> None:
     p.add_argument("--iters", type=int, default=8, help="bisection rounds (default 8)")
     p.add_argument("--max-impulse", type=float, default=150.0, help="upper end of the bisection, N·s (default 150)")
     p.add_argument("--post", type=float, default=5.0, help="survived = no fall within this many s of onset")
-    p.add_argument("--settle", type=float, default=5.0, help="the cycle starts at the first left heel strike "
-                   "after this many s of unpushed walking (default 5)")
+    p.add_argument(
+        "--settle",
+        type=float,
+        default=5.0,
+        help="the cycle starts at the first left heel strike after this many s of unpushed walking (default 5)",
+    )
     p.add_argument("--out", default="out/robustness_push")
     p.set_defaults(func=push_command, fn=push_command)
 

@@ -147,6 +147,7 @@ class Trace:
 
 # --- afferent channel layout --------------------------------------------------------------------------
 
+
 def _aff_layout(dt: float) -> tuple[tuple[int, ...], np.ndarray, dict[str, slice]]:
     """Channel delays (steps), initial values and slices of the afferent delay line (spec §3)."""
     md = np.tile(np.asarray(dl.muscle_delay_steps(dt)), 2)  # 22, L then R
@@ -156,13 +157,21 @@ def _aff_layout(dt: float) -> tuple[tuple[int, ...], np.ndarray, dict[str, slice
     s_m = dl.steps_for(dl.T_M, dt, "t_m")
     s_s = dl.steps_for(dl.T_S, dt, "t_s")
     parts = [  # name, size, delay(s), init
-        ("lce", 22, md, 1.0), ("vce", 22, md, 0.0), ("F", 22, md, 0.0),
-        ("stance", 2, s_m, 0.0), ("load", 2, s_s, 0.0),
-        ("theta", 2, s_trunk, 0.0), ("dtheta", 2, s_trunk, 0.0),
-        ("theta_f", 2, s_trunk, 0.0), ("dtheta_f", 2, s_trunk, 0.0),
-        ("alpha_tgt_s", 2, s_tgt, math.radians(70)), ("alpha_tgt_f", 2, s_tgt, math.radians(90)),
-        ("sel_tgt_s", 2, s_ss, math.radians(70)), ("sel_tgt_f", 2, s_ss, math.radians(90)),
-        ("sel_alpha_s", 2, s_m, math.radians(90)), ("sel_alpha_f", 2, s_m, math.radians(90)),
+        ("lce", 22, md, 1.0),
+        ("vce", 22, md, 0.0),
+        ("F", 22, md, 0.0),
+        ("stance", 2, s_m, 0.0),
+        ("load", 2, s_s, 0.0),
+        ("theta", 2, s_trunk, 0.0),
+        ("dtheta", 2, s_trunk, 0.0),
+        ("theta_f", 2, s_trunk, 0.0),
+        ("dtheta_f", 2, s_trunk, 0.0),
+        ("alpha_tgt_s", 2, s_tgt, math.radians(70)),
+        ("alpha_tgt_f", 2, s_tgt, math.radians(90)),
+        ("sel_tgt_s", 2, s_ss, math.radians(70)),
+        ("sel_tgt_f", 2, s_ss, math.radians(90)),
+        ("sel_alpha_s", 2, s_m, math.radians(90)),
+        ("sel_alpha_f", 2, s_m, math.radians(90)),
     ]
     delays, inits, slices, k = [], [], {}, 0
     for name, n, d, v in parts:
@@ -194,8 +203,14 @@ def scheduled_control(seq: prm.Control, k: jax.Array) -> prm.Control:
 class Rollout:
     """Compiled-once rollout functions for one body and one static configuration."""
 
-    def __init__(self, body: Body, cfg: RolloutConfig, ic: InitialCondition | None = None,
-                 terrain: tr.TerrainCfg | None = None, n_tiles: int = 1):
+    def __init__(
+        self,
+        body: Body,
+        cfg: RolloutConfig,
+        ic: InitialCondition | None = None,
+        terrain: tr.TerrainCfg | None = None,
+        n_tiles: int = 1,
+    ):
         if cfg.metabolic not in METABOLIC_MODELS:
             from reflexjax.errors import UserError
 
@@ -224,14 +239,18 @@ class Rollout:
         if self.has_tiles or (self.paper and (self.terrain.uses_tiles or n_tiles > 1)):
             self.n_tiles = max(self.n_tiles, self.terrain.n_tiles(), 2)
 
-    def scenario(self, terrain: tr.TerrainCfg | None = None, v0_offset: float = 0.0, seed: int | None = None,
-                 rough_height: float | None = None) -> scn_mod.Scenario:
+    def scenario(
+        self,
+        terrain: tr.TerrainCfg | None = None,
+        v0_offset: float = 0.0,
+        seed: int | None = None,
+        rough_height: float | None = None,
+    ) -> scn_mod.Scenario:
         """An unbatched scenario on ``terrain`` (default: this rollout's) that fits this rollout's body."""
         return scn_mod.make(terrain or self.terrain, v0_offset, self.n_tiles, self.n_obstacles, seed, rough_height)
 
     # -- initial state ---------------------------------------------------------------------------------
-    def init(self, raw: jax.Array, qpos0: jax.Array | None = None, qvel0: jax.Array | None = None
-             ) -> RolloutState:
+    def init(self, raw: jax.Array, qpos0: jax.Array | None = None, qvel0: jax.Array | None = None) -> RolloutState:
         """Initial state of one world for raw parameters ``raw`` (82,) or (2, 82)."""
         ctrl = prm.to_control(raw)
         m = self.body.mjx_model
@@ -248,20 +267,38 @@ class Rollout:
         eff_init = jnp.clip(eff_init, 0.01, 1.0)
         xy = s.body_com[:2]
         met = Metrics(
-            alive=jnp.array(True), diverged=jnp.array(False), fall_step=jnp.array(-1, jnp.int32),
+            alive=jnp.array(True),
+            diverged=jnp.array(False),
+            fall_step=jnp.array(-1, jnp.int32),
             steps=jnp.array(0, jnp.int32),
-            xy0=xy, xy=xy, energy=jnp.array(0.0), prev_contact=s.contact,
-            air_time=jnp.where(s.contact > 0, 0.0, 1.0), n_td=jnp.array(0, jnp.int32),
-            last_lm=jnp.zeros((10, 3)), steady_count=jnp.array(0, jnp.int32),
-            dist_ring=jnp.full((self.cfg.steady_steps,), 10.0), td_t=jnp.zeros(N_RING),
-            td_xy=jnp.zeros((N_RING, 2)), td_E=jnp.zeros(N_RING), td_leg=jnp.zeros(N_RING, jnp.int32),
-            yaw=s.yaw, yaw0=s.yaw, td_yaw=jnp.zeros(N_RING),
+            xy0=xy,
+            xy=xy,
+            energy=jnp.array(0.0),
+            prev_contact=s.contact,
+            air_time=jnp.where(s.contact > 0, 0.0, 1.0),
+            n_td=jnp.array(0, jnp.int32),
+            last_lm=jnp.zeros((10, 3)),
+            steady_count=jnp.array(0, jnp.int32),
+            dist_ring=jnp.full((self.cfg.steady_steps,), 10.0),
+            td_t=jnp.zeros(N_RING),
+            td_xy=jnp.zeros((N_RING, 2)),
+            td_E=jnp.zeros(N_RING),
+            td_leg=jnp.zeros(N_RING, jnp.int32),
+            yaw=s.yaw,
+            yaw0=s.yaw,
+            td_yaw=jnp.zeros(N_RING),
         )
         return RolloutState(
-            data=d, muscle=mstate, mus_sig=lmtu_sig, spinal=sp.init_spinal_state(),
+            data=d,
+            muscle=mstate,
+            mus_sig=lmtu_sig,
+            spinal=sp.init_spinal_state(),
             aff=dl.delay_init(self.aff_delays, jnp.asarray(self.aff_init)),
-            eff=dl.delay_init(self.eff_delays, eff_init), load_f=jnp.zeros(2), ground=ground,
-            t=jnp.array(0, jnp.int32), metrics=met,
+            eff=dl.delay_init(self.eff_delays, eff_init),
+            load_f=jnp.zeros(2),
+            ground=ground,
+            t=jnp.array(0, jnp.int32),
+            metrics=met,
         )
 
     def _observe_ground(self, d: mjx.Data) -> gr.GroundState:
@@ -272,8 +309,13 @@ class Rollout:
         return gr.observe(self.body.settings.ground, self.body.points, d, flat)
 
     # -- one step --------------------------------------------------------------------------------------
-    def step(self, st: RolloutState, ctrl: prm.Control, scn: scn_mod.Scenario | None = None,
-             offset: sp.Afferent | None = None) -> tuple[RolloutState, tuple]:
+    def step(
+        self,
+        st: RolloutState,
+        ctrl: prm.Control,
+        scn: scn_mod.Scenario | None = None,
+        offset: sp.Afferent | None = None,
+    ) -> tuple[RolloutState, tuple]:
         """Advance one world by one control step; returns the new state and step outputs.
 
         ``scn`` sets gravity, the heightfield, a pelvis push and an epidural pulse for this world (the
@@ -306,22 +348,45 @@ class Rollout:
         s = read_sensors(body, st.data, cfg.hip_load, st.ground)
         load_f = filter_load(st.load_f, s.load, dt)
         alpha_s, alpha_f = ss.leg_angles(s.phi)
-        tgt_s, tgt_f = ss.targets(ctrl, ss.FootState(ds=s.ds, vs=s.vs, df=s.df, vf=s.vf, theta=s.theta,
-                                                     theta_f=s.theta_f))
+        tgt_s, tgt_f = ss.targets(
+            ctrl, ss.FootState(ds=s.ds, vs=s.vs, df=s.df, vf=s.vf, theta=s.theta, theta_f=s.theta_f)
+        )
         two = jnp.ones(2)
-        x = jnp.concatenate([
-            st.mus_sig[0].reshape(22), st.mus_sig[1].reshape(22), st.mus_sig[2].reshape(22),
-            s.contact, load_f, s.theta * two, s.dtheta * two, s.theta_f, s.dtheta_f,
-            tgt_s, tgt_f, tgt_s, tgt_f, alpha_s, alpha_f,
-        ]).astype(jnp.float32)
+        x = jnp.concatenate(
+            [
+                st.mus_sig[0].reshape(22),
+                st.mus_sig[1].reshape(22),
+                st.mus_sig[2].reshape(22),
+                s.contact,
+                load_f,
+                s.theta * two,
+                s.dtheta * two,
+                s.theta_f,
+                s.dtheta_f,
+                tgt_s,
+                tgt_f,
+                tgt_s,
+                tgt_f,
+                alpha_s,
+                alpha_f,
+            ]
+        ).astype(jnp.float32)
         aff_line, y = dl.delay_step(st.aff, x)
         g = lambda k: y[sl[k]]
         select = ss.select_swing_leg(g("sel_tgt_s"), g("sel_tgt_f"), g("sel_alpha_s"), g("sel_alpha_f"))
         aff = sp.Afferent(
-            lce=g("lce").reshape(2, 11), vce=g("vce").reshape(2, 11), F=g("F").reshape(2, 11),
-            stance=g("stance"), load=g("load"), theta=g("theta"), dtheta=g("dtheta"),
-            theta_f=g("theta_f"), dtheta_f=g("dtheta_f"), alpha_tgt_s=g("alpha_tgt_s"),
-            alpha_tgt_f=g("alpha_tgt_f"), select=select,
+            lce=g("lce").reshape(2, 11),
+            vce=g("vce").reshape(2, 11),
+            F=g("F").reshape(2, 11),
+            stance=g("stance"),
+            load=g("load"),
+            theta=g("theta"),
+            dtheta=g("dtheta"),
+            theta_f=g("theta_f"),
+            dtheta_f=g("dtheta_f"),
+            alpha_tgt_s=g("alpha_tgt_s"),
+            alpha_tgt_f=g("alpha_tgt_f"),
+            select=select,
         )
         spinal, out = sp.spinal_step(ctrl, aff, st.spinal, m4_wiring=cfg.m4_wiring, offset=offset)
         if body.planar:  # sagittal model: HAB/HAD inactive
@@ -338,8 +403,11 @@ class Rollout:
         # so add the moment (pelvis − CoM) × F
         f_push = jnp.where(push_on, scn.push_force, 0.0)
         lever = st.data.xpos[body.trunk_id] - st.data.xipos[body.trunk_id]
-        xfrc = jnp.zeros_like(st.data.xfrc_applied).at[body.trunk_id].set(
-            jnp.concatenate([f_push, jnp.cross(lever, f_push)]))
+        xfrc = (
+            jnp.zeros_like(st.data.xfrc_applied)
+            .at[body.trunk_id]
+            .set(jnp.concatenate([f_push, jnp.cross(lever, f_push)]))
+        )
         d = st.data.replace(qfrc_applied=generalized_force(body, tau), xfrc_applied=xfrc)
         d, ground = self._physics(model, d, st.ground, scn, s)
         mus_sig = jnp.stack([mout.lce_norm, mout.vce_norm, mout.F_norm])
@@ -347,8 +415,12 @@ class Rollout:
         power = jnp.where(jnp.isfinite(power), power, 0.0)
         met = self._metrics(st.metrics, s, power, st.t)
         # fall and divergence checks on the new state
-        new_ok = (jnp.all(jnp.isfinite(d.qpos)) & jnp.all(jnp.isfinite(d.qvel))
-                  & jnp.all(jnp.isfinite(mstate.lce)) & jnp.all(jnp.isfinite(mstate.A)))
+        new_ok = (
+            jnp.all(jnp.isfinite(d.qpos))
+            & jnp.all(jnp.isfinite(d.qvel))
+            & jnp.all(jnp.isfinite(mstate.lce))
+            & jnp.all(jnp.isfinite(mstate.A))
+        )
         # the trunk's height counts above the mean ground under the two ankles (on stairs the ground under
         # the trunk itself is a step ahead of the stance foot); hip and knee must stay above their ground
         g_trunk = jnp.mean(tr.ground_height(scn.tile_x, scn.tile_h, s.landmarks[:, 2, 0]))
@@ -359,20 +431,33 @@ class Rollout:
         physical = (jnp.linalg.norm(s.trunk_vel) < MAX_SPEED) & (s.trunk_com[2] - g_trunk < 3.0)
         ok = new_ok & s.finite & physical
         alive_next = st.metrics.alive & ok & upright
-        met = met.replace(alive=alive_next, diverged=st.metrics.diverged | (st.metrics.alive & ~ok),
-                          fall_step=jnp.where(st.metrics.alive & ~alive_next, st.t, st.metrics.fall_step))
-        new = RolloutState(data=d, muscle=mstate, mus_sig=mus_sig, spinal=spinal, aff=aff_line, eff=eff_line,
-                           load_f=load_f, ground=ground, t=st.t + 1, metrics=met)
+        met = met.replace(
+            alive=alive_next,
+            diverged=st.metrics.diverged | (st.metrics.alive & ~ok),
+            fall_step=jnp.where(st.metrics.alive & ~alive_next, st.t, st.metrics.fall_step),
+        )
+        new = RolloutState(
+            data=d,
+            muscle=mstate,
+            mus_sig=mus_sig,
+            spinal=spinal,
+            aff=aff_line,
+            eff=eff_line,
+            load_f=load_f,
+            ground=ground,
+            t=st.t + 1,
+            metrics=met,
+        )
         # a fallen or diverged world keeps its last good state (never poisons anything)
         keep_new = alive_next
         frozen = jax.tree.map(lambda a, b: jnp.where(keep_new, a, b), new, st)
-        frozen = frozen.replace(metrics=jax.tree.map(
-            lambda a, b: jnp.where(st.metrics.alive, a, b), met, st.metrics))
+        frozen = frozen.replace(metrics=jax.tree.map(lambda a, b: jnp.where(st.metrics.alive, a, b), met, st.metrics))
         rec = (s, mout, out, stim_d)
         return frozen, rec
 
-    def _physics(self, model: mjx.Model, d: mjx.Data, ground: gr.GroundState, scn: scn_mod.Scenario,
-                 s: Sensors) -> tuple[mjx.Data, gr.GroundState]:
+    def _physics(
+        self, model: mjx.Model, d: mjx.Data, ground: gr.GroundState, scn: scn_mod.Scenario, s: Sensors
+    ) -> tuple[mjx.Data, gr.GroundState]:
         """Advance the body by one step: ``mjx.step`` (MuJoCo contact), or for the paper ground
         ``mjx.forward`` (no collision, no solver) → ground forces and soft joint limits, implicit in
         velocity (reflexjax.ground) → ``mjx.euler``."""
@@ -407,17 +492,20 @@ class Rollout:
 
         def on_td(m: Metrics) -> Metrics:
             return m.replace(
-                n_td=m.n_td + 1, last_lm=lm,
+                n_td=m.n_td + 1,
+                last_lm=lm,
                 steady_count=jnp.where(steady_step, m.steady_count + 1, 0),
                 dist_ring=jnp.roll(m.dist_ring, 1).at[0].set(jnp.minimum(dist, 100.0)),
-                td_t=m.td_t.at[k].set(time), td_xy=m.td_xy.at[k].set(xy), td_E=m.td_E.at[k].set(energy),
-                td_leg=m.td_leg.at[k].set(leg), td_yaw=m.td_yaw.at[k].set(yaw),
+                td_t=m.td_t.at[k].set(time),
+                td_xy=m.td_xy.at[k].set(xy),
+                td_E=m.td_E.at[k].set(energy),
+                td_leg=m.td_leg.at[k].set(leg),
+                td_yaw=m.td_yaw.at[k].set(yaw),
             )
 
         m2 = jax.tree.map(lambda a, b: jnp.where(td, a, b), on_td(m), m)
         air = jnp.where(s.contact > 0, 0.0, m.air_time + dt)
-        return m2.replace(energy=energy, prev_contact=s.contact, air_time=air, xy=xy,
-                          steps=m.steps + 1, yaw=yaw)
+        return m2.replace(energy=energy, prev_contact=s.contact, air_time=air, xy=xy, steps=m.steps + 1, yaw=yaw)
 
     # -- summaries --------------------------------------------------------------------------------------
     def summarize(self, m: Metrics, executed: jax.Array | None = None) -> Summary:
@@ -438,16 +526,27 @@ class Rollout:
         dist6 = jnp.linalg.norm(dxy)
         cot_steady = dE / (self.mass * jnp.maximum(dist6, 1e-3))
         # cost of transport is undefined for a walker that barely moved (NaN, reported as null)
-        cot_total = jnp.where(jnp.abs(distance) > 0.5, m.energy / (self.mass * jnp.maximum(jnp.abs(distance), 1e-3)),
-                              jnp.nan)
+        cot_total = jnp.where(
+            jnp.abs(distance) > 0.5, m.energy / (self.mass * jnp.maximum(jnp.abs(distance), 1e-3)), jnp.nan
+        )
         speed = jnp.where(steady, jnp.linalg.norm(v_avg), distance / jnp.maximum(duration, dt))
         yaw_rate = jnp.where(steady, (m.td_yaw[last] - m.td_yaw[first]) / jnp.maximum(dT, 1e-6), 0.0)
         return Summary(
-            fell=fell, diverged=m.diverged, fall_time=jnp.where(fell, duration, cfg.duration), duration=duration,
+            fell=fell,
+            diverged=m.diverged,
+            fall_time=jnp.where(fell, duration, cfg.duration),
+            duration=duration,
             distance=distance,
-            steady=steady, steps=m.n_td, v_avg=v_avg, speed=speed,
-            cost_of_transport=jnp.where(steady, cot_steady, cot_total), cot_total=cot_total, energy=m.energy,
-            d_steady=jnp.mean(m.dist_ring), yaw_rate=yaw_rate, heading_change=m.yaw - m.yaw0,
+            steady=steady,
+            steps=m.n_td,
+            v_avg=v_avg,
+            speed=speed,
+            cost_of_transport=jnp.where(steady, cot_steady, cot_total),
+            cot_total=cot_total,
+            energy=m.energy,
+            d_steady=jnp.mean(m.dist_ring),
+            yaw_rate=yaw_rate,
+            heading_change=m.yaw - m.yaw0,
             walk_direction=jnp.where(steady, jnp.arctan2(v_avg[1], v_avg[0]), 0.0),
             steps_executed=m.steps if executed is None else executed,
         )
@@ -486,8 +585,9 @@ class Rollout:
 
         return jax.jit(run)
 
-    def advance(self, st: RolloutState, ctrls: prm.Control, scn: scn_mod.Scenario, n_steps: int,
-                td0: jax.Array | None = None) -> RolloutState:
+    def advance(
+        self, st: RolloutState, ctrls: prm.Control, scn: scn_mod.Scenario, n_steps: int, td0: jax.Array | None = None
+    ) -> RolloutState:
         """Batched worlds advanced by exactly ``n_steps`` steps: whole chunks of ``cfg.chunk`` in a
         ``while_loop`` that stops early once every world has fallen, then the remainder. Trace in ``jit``.
 
@@ -548,8 +648,9 @@ class Rollout:
         """The (S,) scenarios of this rollout's terrain at initial-speed offsets (rough: seed + k)."""
         return scn_mod.for_config(self.terrain, speed_offsets, self.n_tiles, self.n_obstacles)
 
-    def make_batch_fn(self, speed_offsets: tuple[float, ...] = (0.0,),
-                      scenarios: scn_mod.Scenario | None = None) -> Callable[[jax.Array], Summary]:
+    def make_batch_fn(
+        self, speed_offsets: tuple[float, ...] = (0.0,), scenarios: scn_mod.Scenario | None = None
+    ) -> Callable[[jax.Array], Summary]:
         """``raw (B, 82|2×82) -> Summary (B·S,)``: one jitted call for a whole population.
 
         Each parameter set is evaluated in S scenarios (``scenarios`` (S,), else this rollout's terrain at
@@ -564,8 +665,9 @@ class Rollout:
 
         return jax.jit(run)
 
-    def make_trace_fn(self, every: int, scn: scn_mod.Scenario | None = None
-                      ) -> Callable[[jax.Array], tuple[Summary, Trace]]:
+    def make_trace_fn(
+        self, every: int, scn: scn_mod.Scenario | None = None
+    ) -> Callable[[jax.Array], tuple[Summary, Trace]]:
         """``raw (82,) | (2, 82) | schedule (K, 82) -> (Summary, Trace)`` for one world, recording every
         ``every`` steps."""
         n_rec = self.n_steps // every
@@ -593,9 +695,17 @@ class Rollout:
                 s = carry[0]
                 sens, mout, out, stim_d = jax.tree.map(lambda a: a[-1], recs)
                 row = Trace(
-                    t=s.t.astype(jnp.float32) * self.dt, phi=sens.phi, torque=mout.torque, grf=sens.grf,
-                    contact=sens.contact, A=mout.A, stim=stim_d, contrib=out.contrib, prestim=out.prestim,
-                    trunk=jnp.stack([sens.theta, sens.theta_roll, sens.yaw]), com=sens.body_com,
+                    t=s.t.astype(jnp.float32) * self.dt,
+                    phi=sens.phi,
+                    torque=mout.torque,
+                    grf=sens.grf,
+                    contact=sens.contact,
+                    A=mout.A,
+                    stim=stim_d,
+                    contrib=out.contrib,
+                    prestim=out.prestim,
+                    trunk=jnp.stack([sens.theta, sens.theta_roll, sens.yaw]),
+                    com=sens.body_com,
                     qpos=s.data.qpos,
                 )
                 return carry, row
@@ -604,4 +714,3 @@ class Rollout:
             return self.summarize(st.metrics, st.t), trace
 
         return jax.jit(run)
-

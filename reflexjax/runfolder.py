@@ -174,14 +174,22 @@ def lock(folder: str | Path) -> _Lock:
             holder = _holder(fd)
             os.close(fd)
             if err.errno in (errno.EWOULDBLOCK, errno.EAGAIN, errno.EACCES):
-                raise FolderError(f"{folder}: in use by {holder}; wait for it to end, stop it, "
-                                  "or choose another --out") from None
+                raise FolderError(
+                    f"{folder}: in use by {holder}; wait for it to end, stop it, or choose another --out"
+                ) from None
             fd = None  # a file system without locks (ENOLCK, EOPNOTSUPP): go on unlocked
-            print(f"reflexjax: warning: {folder}: the file system has no file locks ({reason(err)}); "
-                  "nothing stops a second writer", file=sys.stderr)
+            print(
+                f"reflexjax: warning: {folder}: the file system has no file locks ({reason(err)}); "
+                "nothing stops a second writer",
+                file=sys.stderr,
+            )
     if fd is not None:
-        info = {"pid": os.getpid(), "host": socket.gethostname(), "command": " ".join(_argv()),
-                "since": datetime.datetime.now().isoformat(timespec="seconds")}
+        info = {
+            "pid": os.getpid(),
+            "host": socket.gethostname(),
+            "command": " ".join(_argv()),
+            "since": datetime.datetime.now().isoformat(timespec="seconds"),
+        }
         try:
             os.ftruncate(fd, 0)
             os.pwrite(fd, (json.dumps(info) + "\n").encode(), 0)
@@ -205,8 +213,11 @@ def _holder(fd: int) -> str:
     try:
         info = json.loads(os.pread(fd, 4096, 0).decode() or "{}")
         cmd = info.get("command", "")
-        return (f"another reflexjax process (pid {info.get('pid')} on {info.get('host')}, since {info.get('since')}"
-                + (f": {cmd}" if cmd else "") + ")")
+        return (
+            f"another reflexjax process (pid {info.get('pid')} on {info.get('host')}, since {info.get('since')}"
+            + (f": {cmd}" if cmd else "")
+            + ")"
+        )
     except (OSError, ValueError, AttributeError):
         return "another reflexjax process"
 
@@ -229,8 +240,7 @@ def started(folder: str | Path) -> bool:
     """Whether a run in ``folder`` got past its start: a checkpoint (intact or not) or a complete log line."""
     p = Path(folder)
     ck = p / "checkpoints"
-    if ck.is_dir() and any(c.name.startswith("gen_") and not c.name.endswith((".tmp", ".del"))
-                           for c in ck.iterdir()):
+    if ck.is_dir() and any(c.name.startswith("gen_") and not c.name.endswith((".tmp", ".del")) for c in ck.iterdir()):
         return True
     return bool(read_log(p / "log.jsonl")[0])
 
@@ -253,8 +263,10 @@ def claim(folder: str | Path, resume: bool = False, overwrite: bool = False) -> 
         files = run_files(folder)
         if files and not resume:
             if not overwrite:
-                raise FolderError(f"{folder}: holds a run ({describe(folder)}); continue it with --resume, or "
-                                  "start over with --overwrite (moves it aside, deletes nothing)")
+                raise FolderError(
+                    f"{folder}: holds a run ({describe(folder)}); continue it with --resume, or "
+                    "start over with --overwrite (moves it aside, deletes nothing)"
+                )
             old = move_aside(folder)
             lk.release()
             folder = ensure_dir(folder)

@@ -35,8 +35,14 @@ class Scenario:
     stim_t1: jax.Array  # ()
 
 
-def make(t: tr.TerrainCfg | None = None, v0_offset: float = 0.0, n_tiles: int = 1, n_obstacles: int = 0,
-         seed: int | None = None, rough_height: float | None = None) -> Scenario:
+def make(
+    t: tr.TerrainCfg | None = None,
+    v0_offset: float = 0.0,
+    n_tiles: int = 1,
+    n_obstacles: int = 0,
+    seed: int | None = None,
+    rough_height: float | None = None,
+) -> Scenario:
     """One unbatched scenario on terrain ``t`` (flat if None) for a body holding ``n_tiles`` tiles and
     ``n_obstacles`` boxes; ``seed``/``rough_height`` override the terrain's (rough ground)."""
     t = t or tr.TerrainCfg()
@@ -48,9 +54,18 @@ def make(t: tr.TerrainCfg | None = None, v0_offset: float = 0.0, n_tiles: int = 
     opos, osize = tr.obstacle_boxes(t, n_obstacles)
     z = jnp.zeros((), jnp.float32)
     return Scenario(
-        v0_offset=jnp.asarray(v0_offset, jnp.float32), gravity=jnp.asarray(tr.gravity(t)),
-        tile_x=jnp.asarray(ex), tile_h=jnp.asarray(eh), obs_pos=jnp.asarray(opos), obs_size=jnp.asarray(osize),
-        push_force=jnp.zeros(3, jnp.float32), push_t0=z, push_t1=z, stim=sp.zero_afferent(), stim_t0=z, stim_t1=z,
+        v0_offset=jnp.asarray(v0_offset, jnp.float32),
+        gravity=jnp.asarray(tr.gravity(t)),
+        tile_x=jnp.asarray(ex),
+        tile_h=jnp.asarray(eh),
+        obs_pos=jnp.asarray(opos),
+        obs_size=jnp.asarray(osize),
+        push_force=jnp.zeros(3, jnp.float32),
+        push_t0=z,
+        push_t1=z,
+        stim=sp.zero_afferent(),
+        stim_t0=z,
+        stim_t1=z,
     )
 
 
@@ -69,8 +84,7 @@ def tile(batch: Scenario, n: int) -> Scenario:
     return jax.tree.map(lambda a: jnp.tile(a, (n,) + (1,) * (a.ndim - 1)), batch)
 
 
-def for_config(t: tr.TerrainCfg, speed_offsets: tuple[float, ...], n_tiles: int = 1, n_obstacles: int = 0
-               ) -> Scenario:
+def for_config(t: tr.TerrainCfg, speed_offsets: tuple[float, ...], n_tiles: int = 1, n_obstacles: int = 0) -> Scenario:
     """The S evaluation scenarios of a config: initial-speed offsets, and for rough ground one terrain seed
     per scenario (seed + k), batched (S,)."""
     return stack([make(t, off, n_tiles, n_obstacles, seed=t.seed + k) for k, off in enumerate(speed_offsets)])

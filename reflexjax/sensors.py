@@ -59,8 +59,7 @@ def contact_forces(body: Body, d: mjx.Data) -> jax.Array:
     ncon = len(body.contact_leg)
     if ncon == 0:
         return jnp.zeros((0, 3))
-    return jnp.stack([support.contact_force(body.mjx_model, d, i, to_world_frame=True)[:3]
-                      for i in range(ncon)])
+    return jnp.stack([support.contact_force(body.mjx_model, d, i, to_world_frame=True)[:3] for i in range(ncon)])
 
 
 def read_sensors(body: Body, d: mjx.Data, with_hip_load: bool = True, ground: GroundState | None = None) -> Sensors:
@@ -116,10 +115,27 @@ def read_sensors(body: Body, d: mjx.Data, with_hip_load: bool = True, ground: Gr
     body_com = d.subtree_com[body.trunk_id]
     finite = jnp.all(jnp.isfinite(d.qpos)) & jnp.all(jnp.isfinite(d.qvel))
     return Sensors(
-        phi=phi, dphi=dphi, contact=contact, grf=grf, load=load, theta=theta, dtheta=dtheta,
-        theta_roll=theta_roll, dtheta_roll=dtheta_roll, yaw=yaw, theta_f=theta_f, dtheta_f=dtheta_f,
-        ds=ds, vs=vs, df=df, vf=vf, trunk_com=trunk_com, trunk_vel=trunk_vel, body_com=body_com,
-        landmarks=landmarks, finite=finite,
+        phi=phi,
+        dphi=dphi,
+        contact=contact,
+        grf=grf,
+        load=load,
+        theta=theta,
+        dtheta=dtheta,
+        theta_roll=theta_roll,
+        dtheta_roll=dtheta_roll,
+        yaw=yaw,
+        theta_f=theta_f,
+        dtheta_f=dtheta_f,
+        ds=ds,
+        vs=vs,
+        df=df,
+        vf=vf,
+        trunk_com=trunk_com,
+        trunk_vel=trunk_vel,
+        body_com=body_com,
+        landmarks=landmarks,
+        finite=finite,
     )
 
 

@@ -138,9 +138,7 @@ def init_spinal_state() -> SpinalState:
     Consistent with the contact-flag delay buffers starting at 0 (spec §6.2): the first step in
     which a leg's swing block is active or its ST rises resets its latches (they are already clear).
     """
-    return SpinalState(
-        latch=jnp.zeros((2, 4), bool), active=jnp.zeros((2,), bool), stance=jnp.zeros((2,), bool)
-    )
+    return SpinalState(latch=jnp.zeros((2, 4), bool), active=jnp.zeros((2,), bool), stance=jnp.zeros((2,), bool))
 
 
 def zero_afferent(dtype: jnp.dtype = jnp.float32) -> Afferent:

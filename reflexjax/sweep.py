@@ -98,8 +98,10 @@ def load_sweep(path: str | Path) -> tuple[list[SweepRun], Path]:
                 raise UserError(f"{where}: unknown key '{k}' (allowed: {sorted(RUN_KEYS)})")
         name, conf = r.get("name"), r.get("config")
         if not isinstance(name, str) or cfgmod.bad_run_name(name):
-            raise UserError(f"{where}: name must be a folder name (1-100 characters, no '/', '\\' or control "
-                            f"characters, not starting with '.'), got {name!r}")
+            raise UserError(
+                f"{where}: name must be a folder name (1-100 characters, no '/', '\\' or control "
+                f"characters, not starting with '.'), got {name!r}"
+            )
         if name in names:
             raise UserError(f"{where}: duplicate run name {name!r}")
         names.add(name)
@@ -131,9 +133,13 @@ def _as_data(cfg: cfgmod.Config) -> dict[str, dict[str, Any]]:
 def _compiled_part(cfg: cfgmod.Config) -> dict[str, Any]:
     ic = dataclasses.asdict(cfg.initial)
     ic.pop("speed")
-    return {"body": dataclasses.asdict(cfg.body), "rollout": dataclasses.asdict(rollout_config(cfg)),
-            "initial (except speed)": ic, "run": {"devices": cfg.run.devices},
-            "schedule": {"steps": cfg.schedule.steps if cfg.schedule.active else 0}}
+    return {
+        "body": dataclasses.asdict(cfg.body),
+        "rollout": dataclasses.asdict(rollout_config(cfg)),
+        "initial (except speed)": ic,
+        "run": {"devices": cfg.run.devices},
+        "schedule": {"steps": cfg.schedule.steps if cfg.schedule.active else 0},
+    }
 
 
 def _check_compatible(runs: list[SweepRun], p: Path) -> None:
@@ -143,12 +149,16 @@ def _check_compatible(runs: list[SweepRun], p: Path) -> None:
         for sec, vals in ref.items():
             for k, v in vals.items():
                 if cur[sec][k] != v:
-                    raise UserError(f"{p}: run {r.name!r} differs from {runs[0].name!r} in {sec} {k} "
-                                    f"({cur[sec][k]!r} vs {v!r}); runs of one sweep share one compiled rollout")
+                    raise UserError(
+                        f"{p}: run {r.name!r} differs from {runs[0].name!r} in {sec} {k} "
+                        f"({cur[sec][k]!r} vs {v!r}); runs of one sweep share one compiled rollout"
+                    )
     contacts = sorted({r.cfg.terrain.contact for r in runs if r.cfg.terrain.uses_tiles})
     if len(contacts) > 1:
-        raise UserError(f"{p}: runs on stairs or rough ground differ in [terrain] contact ({', '.join(contacts)}); "
-                        "runs of one sweep share one compiled rollout")
+        raise UserError(
+            f"{p}: runs on stairs or rough ground differ in [terrain] contact ({', '.join(contacts)}); "
+            "runs of one sweep share one compiled rollout"
+        )
 
 
 class Sweep:
@@ -162,8 +172,9 @@ class Sweep:
         n_obs = max((len(r.cfg.terrain.obstacle_x) for r in runs if r.cfg.terrain.kind == "obstacles"), default=0)
         contacts = sorted({r.cfg.terrain.contact for r in runs if r.cfg.terrain.uses_tiles})  # one (load_sweep)
         base = runs[0].cfg
-        self.rollout = build_rollout(base, n_tiles=n_tiles, n_obstacles=n_obs,
-                                     tile_contact=contacts[0] if contacts else None)
+        self.rollout = build_rollout(
+            base, n_tiles=n_tiles, n_obstacles=n_obs, tile_contact=contacts[0] if contacts else None
+        )
         self.world = self.rollout.make_world_fn(base.run.devices)
         self.opts = [Optimizer(r.cfg, self.out / r.name, self.rollout, self.world) for r in runs]
         for o in self.opts:  # a run's own initial speed enters as a per-world offset
@@ -190,7 +201,7 @@ class Sweep:
             out_states, fits, summs, k0 = [], [], [], 0
             for (i, pop_n), st, k_tell, pop, raw in zip(active, new_states, tells, pops, raws, strict=True):
                 n = raw.shape[0]
-                part = jax.tree.map(lambda a, k0=k0, n=n: a[k0:k0 + n], summ)
+                part = jax.tree.map(lambda a, k0=k0, n=n: a[k0 : k0 + n], summ)
                 fit, part = opts[i].score(part)
                 out_states.append(opts[i].tell(pop_n, k_tell, pop, fit, st))
                 fits.append(fit), summs.append(part)
@@ -201,9 +212,15 @@ class Sweep:
         self._fns[active] = fn
         return fn
 
-    def run(self, resume: bool = False, finish: bool = True, progress_every: int = 1,
-            stop_after: int | None = None, time_limit: float | None = None, overwrite: bool = False
-            ) -> dict[str, Any]:
+    def run(
+        self,
+        resume: bool = False,
+        finish: bool = True,
+        progress_every: int = 1,
+        stop_after: int | None = None,
+        time_limit: float | None = None,
+        overwrite: bool = False,
+    ) -> dict[str, Any]:
         """Run every run to its generation count (or resume each); returns the sweep summary.
 
         ``time_limit`` (s) stops after the first generation that ends past it, checkpointing every run
@@ -224,13 +241,17 @@ class Sweep:
                     hosts.append(h), states.append(s)
                     status[r.name] = "running"
                 if stop.signal is None:
-                    self._loop(hosts, states, status, gen_walls, stop, t_start, progress_every, stop_after,
-                               time_limit)
+                    self._loop(hosts, states, status, gen_walls, stop, t_start, progress_every, stop_after, time_limit)
                 results = self._results(hosts, states, status, finish and stop.signal is None, stop)
-            summary = {"runs": results, "device": device_name(), "generation_calls": len(gen_walls),
-                       "median_generation_s": float(np.median(gen_walls)) if gen_walls else None,
-                       "generation_wall_s": float(np.sum(gen_walls)), "total_wall_s": time.perf_counter() - t_start,
-                       "worlds_per_generation": worlds}
+            summary = {
+                "runs": results,
+                "device": device_name(),
+                "generation_calls": len(gen_walls),
+                "median_generation_s": float(np.median(gen_walls)) if gen_walls else None,
+                "generation_wall_s": float(np.sum(gen_walls)),
+                "total_wall_s": time.perf_counter() - t_start,
+                "worlds_per_generation": worlds,
+            }
             if stop.signal is not None:
                 summary["stopped_by"] = stop.signal
             rf.write_text(self.out / "sweep_summary.json", json.dumps(summary, indent=2))
@@ -240,13 +261,26 @@ class Sweep:
             lk.release()
         return summary
 
-    def _loop(self, hosts, states, status, gen_walls, stop, t_start, progress_every, stop_after,  # noqa: C901
-              time_limit) -> None:
+    def _loop(
+        self,
+        hosts,
+        states,
+        status,
+        gen_walls,
+        stop,
+        t_start,
+        progress_every,
+        stop_after,  # noqa: C901
+        time_limit,
+    ) -> None:
         """Generations until every run is done (or ``stop_after`` / ``time_limit`` / a stop signal)."""
         done_here = 0
         while True:
-            active = tuple((i, hosts[i]["population"]) for i, r in enumerate(self.runs)
-                           if status[r.name] == "running" and not Optimizer.done(hosts[i], r.generations))
+            active = tuple(
+                (i, hosts[i]["population"])
+                for i, r in enumerate(self.runs)
+                if status[r.name] == "running" and not Optimizer.done(hosts[i], r.generations)
+            )
             if not active:
                 break
             fn = self._gen(active)
@@ -260,8 +294,7 @@ class Sweep:
             for (i, _), st, pop, fit, summ in zip(active, new_states, pops, fits, summs, strict=True):
                 name = self.runs[i].name
                 try:
-                    states[i], stats = self.opts[i].record(hosts[i], st, pop, fit, summ, wall,
-                                                           self.runs[i].generations)
+                    states[i], stats = self.opts[i].record(hosts[i], st, pop, fit, summ, wall, self.runs[i].generations)
                     line.append(f"{name} {stats.best:.4g}/{stats.steady}s")
                 except rf.FolderError:  # a full disk or a read-only folder stops the sweep (checkpoints intact)
                     raise
@@ -274,14 +307,18 @@ class Sweep:
                         pass
             n_worlds = sum(p * self.opts[i].n_scen for i, p in active)
             if len(gen_walls) % progress_every == 0:
-                print(f"sweep gen {max(hosts[i]['generation'] for i, _ in active)} worlds {n_worlds} "
-                      f"wall {wall:.2f}s | " + " | ".join(line), file=sys.stderr, flush=True)
+                print(
+                    f"sweep gen {max(hosts[i]['generation'] for i, _ in active)} worlds {n_worlds} "
+                    f"wall {wall:.2f}s | " + " | ".join(line),
+                    file=sys.stderr,
+                    flush=True,
+                )
             done_here += 1
             if stop_after is not None and done_here >= stop_after:
                 break
             out_of_time = time_limit is not None and time.perf_counter() - t_start > time_limit
             if out_of_time or stop.signal is not None:
-                for (i, _) in active:
+                for i, _ in active:
                     if status[self.runs[i].name] == "running":
                         self.opts[i].save_checkpoint(hosts[i], states[i])
                 break
@@ -300,17 +337,35 @@ class Sweep:
                 results[r.name] = {"status": "interrupted", "generation": h["generation"]}
                 continue
             if not finish:
-                results[r.name] = {"status": "optimised (final selection pending: rerun with --resume)",
-                                   "generation": h["generation"]}
+                results[r.name] = {
+                    "status": "optimised (final selection pending: rerun with --resume)",
+                    "generation": h["generation"],
+                }
                 continue
             try:
                 summ = o.finish(h, s, stop)
-                results[r.name] = {"status": "done", **{k: summ.get(k) for k in (
-                    "fell", "steady", "speed_mps", "distance_m", "cost_of_transport", "turn_radius_m", "cost",
-                    "generations", "population")}}
+                results[r.name] = {
+                    "status": "done",
+                    **{
+                        k: summ.get(k)
+                        for k in (
+                            "fell",
+                            "steady",
+                            "speed_mps",
+                            "distance_m",
+                            "cost_of_transport",
+                            "turn_radius_m",
+                            "cost",
+                            "generations",
+                            "population",
+                        )
+                    },
+                }
             except Interrupted:
-                results[r.name] = {"status": "optimised (final selection pending: rerun with --resume)",
-                                   "generation": h["generation"]}
+                results[r.name] = {
+                    "status": "optimised (final selection pending: rerun with --resume)",
+                    "generation": h["generation"],
+                }
             except rf.FolderError:
                 raise
             except Exception as err:

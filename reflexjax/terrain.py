@@ -128,11 +128,15 @@ class TerrainCfg:
         if len(self.obstacle_height) != n or len(self.obstacle_length) != n:
             bad("obstacle_x", "obstacle_height and obstacle_length must have the same length")
         if any(not 0.0 < h <= 2 * OBSTACLE_TEMPLATE[2] for h in self.obstacle_height):
-            bad("obstacle_height", f"values must be in (0, {2 * OBSTACLE_TEMPLATE[2]}] m, "
-                f"got {list(self.obstacle_height)}")
+            bad(
+                "obstacle_height",
+                f"values must be in (0, {2 * OBSTACLE_TEMPLATE[2]}] m, got {list(self.obstacle_height)}",
+            )
         if any(not 0.0 < w <= 2 * OBSTACLE_TEMPLATE[0] for w in self.obstacle_length):
-            bad("obstacle_length", f"values must be in (0, {2 * OBSTACLE_TEMPLATE[0]}] m, "
-                f"got {list(self.obstacle_length)}")
+            bad(
+                "obstacle_length",
+                f"values must be in (0, {2 * OBSTACLE_TEMPLATE[0]}] m, got {list(self.obstacle_length)}",
+            )
         if self.kind == "obstacles" and not 1 <= n <= 8:
             bad("obstacle_x", f"needs 1 to 8 obstacles, got {n}")
 
@@ -151,8 +155,7 @@ def grid_x(t: TerrainCfg) -> np.ndarray:
     return X_START + t.dx * np.arange(t.ncol())
 
 
-def tiles(t: TerrainCfg, seed: int | None = None, rough_height: float | None = None
-          ) -> tuple[np.ndarray, np.ndarray]:
+def tiles(t: TerrainCfg, seed: int | None = None, rough_height: float | None = None) -> tuple[np.ndarray, np.ndarray]:
     """Left edges and heights of the terrain's tiles (m), equal neighbours merged.
 
     Tile k spans [edges[k], edges[k+1]) (the last one to +∞); edges[0] = −FAR_EDGE. ``seed`` and
@@ -177,15 +180,18 @@ def tiles(t: TerrainCfg, seed: int | None = None, rough_height: float | None = N
     return edges[keep].astype(np.float32), heights[keep].astype(np.float32)
 
 
-def padded_tiles(t: TerrainCfg, n: int, seed: int | None = None, rough_height: float | None = None
-                 ) -> tuple[np.ndarray, np.ndarray]:
+def padded_tiles(
+    t: TerrainCfg, n: int, seed: int | None = None, rough_height: float | None = None
+) -> tuple[np.ndarray, np.ndarray]:
     """:func:`tiles` padded to ``n`` with empty tiles at +FAR_EDGE (static array length of a body)."""
     e, h = tiles(t, seed, rough_height)
     if len(e) > n:
         raise ValueError(f"terrain has {len(e)} tiles, the body holds {n}")
     pad = n - len(e)
-    return (np.concatenate([e, np.full(pad, FAR_EDGE, np.float32)]),
-            np.concatenate([h, np.full(pad, h[-1], np.float32)]))
+    return (
+        np.concatenate([e, np.full(pad, FAR_EDGE, np.float32)]),
+        np.concatenate([h, np.full(pad, h[-1], np.float32)]),
+    )
 
 
 def profile(t: TerrainCfg, seed: int | None = None, rough_height: float | None = None) -> np.ndarray:
@@ -213,16 +219,21 @@ def tile_geoms(contact: str = "box") -> str:
     """MJCF of the tile boxes that replace the floor plane: six (``tile_L0..2``, ``tile_R0..2``) for
     ``contact = "box"``, eight (``tile_L0..3``, ``tile_R0..3``, one per foot sphere) for ``"point"``."""
     if contact == "point":
-        return "".join(f'<geom name="tile_{leg}{k}" type="box" size="{TILE_REACH} {TILE_HALF_WIDTH} '
-                       f'{0.5 * TILE_DEPTH}" pos="0 0 {-0.5 * TILE_DEPTH}" material="grid" contype="0" '
-                       f'conaffinity="{point_bit(i, k)}" condim="3"/>'
-                       for i, leg in enumerate("LR") for k in range(4))
+        return "".join(
+            f'<geom name="tile_{leg}{k}" type="box" size="{TILE_REACH} {TILE_HALF_WIDTH} '
+            f'{0.5 * TILE_DEPTH}" pos="0 0 {-0.5 * TILE_DEPTH}" material="grid" contype="0" '
+            f'conaffinity="{point_bit(i, k)}" condim="3"/>'
+            for i, leg in enumerate("LR")
+            for k in range(4)
+        )
     out = []
     for leg, aff in (("L", 2), ("R", 4)):
         for k in range(3):
-            out.append(f'<geom name="tile_{leg}{k}" type="box" size="{TILE_REACH} {TILE_HALF_WIDTH} '
-                       f'{0.5 * TILE_DEPTH}" pos="0 0 {-0.5 * TILE_DEPTH}" material="grid" contype="0" '
-                       f'conaffinity="{aff}" condim="3"/>')
+            out.append(
+                f'<geom name="tile_{leg}{k}" type="box" size="{TILE_REACH} {TILE_HALF_WIDTH} '
+                f'{0.5 * TILE_DEPTH}" pos="0 0 {-0.5 * TILE_DEPTH}" material="grid" contype="0" '
+                f'conaffinity="{aff}" condim="3"/>'
+            )
     return "".join(out)
 
 
@@ -282,8 +293,11 @@ def obstacle_boxes(t: TerrainCfg, n: int) -> tuple[np.ndarray, np.ndarray]:
 def obstacle_geoms(n: int) -> str:
     """MJCF of ``n`` obstacle boxes (sized to the template so that the broad phase never culls them)."""
     sx, sy, sz = OBSTACLE_TEMPLATE
-    return "".join(f'<geom name="obstacle_{k}" type="box" size="{sx} {sy} {sz}" pos="{FAR[0]} 0 {FAR[2]}" '
-                   f'rgba="0.6 0.45 0.3 1" contype="0" conaffinity="1" condim="3"/>' for k in range(n))
+    return "".join(
+        f'<geom name="obstacle_{k}" type="box" size="{sx} {sy} {sz}" pos="{FAR[0]} 0 {FAR[2]}" '
+        f'rgba="0.6 0.45 0.3 1" contype="0" conaffinity="1" condim="3"/>'
+        for k in range(n)
+    )
 
 
 def gravity(t: TerrainCfg, g: float = 9.81) -> np.ndarray:

@@ -121,9 +121,14 @@ def test_register_and_user_errors(root: Path, tmp_path: Path):
     assert a.func is a.fn and a.out == "out/modules" and a.duration == 20.0 and a.rough_height == 0.04
     a = _parser().parse_args(["stim", params, "--phases", "4"])
     assert a.phases == 4 and a.amplitude == 0.1 and a.pulse == 0.02 and a.out == "out/stim"
-    bad = [["stim", params, "--amplitude", "-0.1"], ["stim", params, "--amplitude", "nan"],
-           ["stim", params, "--phases", "0"], ["stim", str(tmp_path / "missing.json")],
-           ["analyse", "modules", params, "--rough-height", "-1"], ["analyse", "modules", params, "--duration", "0"]]
+    bad = [
+        ["stim", params, "--amplitude", "-0.1"],
+        ["stim", params, "--amplitude", "nan"],
+        ["stim", params, "--phases", "0"],
+        ["stim", str(tmp_path / "missing.json")],
+        ["analyse", "modules", params, "--rough-height", "-1"],
+        ["analyse", "modules", params, "--duration", "0"],
+    ]
     for argv in bad:
         a = _parser().parse_args(argv + ["--out", str(tmp_path / "o")])
         with pytest.raises(UserError) as err:

@@ -182,8 +182,9 @@ def test_standing_sensors(body3d):
     """Quiet standing: GRF ≈ half the body weight per leg and leg load F̂ ≈ 0.5 (spec §1.4 sign check)."""
     mx = body3d.mjx_model
     dx = mjx.make_data(mx)
-    f = jax.jit(lambda dx: read_sensors(body3d, jax.lax.scan(lambda d, _: (mjx.step(mx, d), None), dx, None,
-                                                                length=400)[0]))
+    f = jax.jit(
+        lambda dx: read_sensors(body3d, jax.lax.scan(lambda d, _: (mjx.step(mx, d), None), dx, None, length=400)[0])
+    )
     s = f(dx)
     np.testing.assert_allclose(np.asarray(s.grf[:, 2]), 80 * 9.81 / 2, rtol=0.02)
     np.testing.assert_allclose(np.asarray(s.load), 0.5, atol=0.02)

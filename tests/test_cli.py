@@ -77,8 +77,17 @@ def test_evaluate_json(tmp_path, root):
     r = run_cli("evaluate", str(path), "--config", str(root / "experiments" / "smoke.toml"), "--json")
     assert r.returncode == 0, r.stderr
     res = json.loads(r.stdout)
-    for key in ("fell", "fall_time_s", "distance_m", "duration_s", "steady", "steps", "speed_mps",
-                "cost_of_transport", "cost"):
+    for key in (
+        "fell",
+        "fall_time_s",
+        "distance_m",
+        "duration_s",
+        "steady",
+        "steps",
+        "speed_mps",
+        "cost_of_transport",
+        "cost",
+    ):
         assert key in res
     assert res["duration_s"] == pytest.approx(1.0) and not res["fell"]
     assert np.isfinite(res["cost"]) and np.isfinite(res["cost_of_transport"])

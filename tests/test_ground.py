@@ -55,11 +55,14 @@ def test_settings_are_validated():
         gr.GroundParams(v_limit=math.nan).validate("x.toml: [body]")
 
 
-@pytest.mark.parametrize("bad, msg", [
-    ('contact = "rigid"', "contact must be one of"),
-    ("ground_k_n = -5.0", "ground_k_n must be a positive"),
-    ("ground_mu_slide = 0.95", "must not exceed ground_mu_stick"),
-])
+@pytest.mark.parametrize(
+    "bad, msg",
+    [
+        ('contact = "rigid"', "contact must be one of"),
+        ("ground_k_n = -5.0", "ground_k_n must be a positive"),
+        ("ground_mu_slide = 0.95", "must not exceed ground_mu_stick"),
+    ],
+)
 def test_bad_ground_settings_one_line_exit_2(tmp_path, bad, msg):
     from conftest import call_cli
 
@@ -96,8 +99,9 @@ def test_height_function_of_rough_ground():
 
 
 def test_height_function_of_obstacles():
-    t = tr.TerrainCfg(kind="obstacles", obstacle_x=(4.0, 7.0), obstacle_height=(0.10, 0.05),
-                      obstacle_length=(0.10, 0.75))
+    t = tr.TerrainCfg(
+        kind="obstacles", obstacle_x=(4.0, 7.0), obstacle_height=(0.10, 0.05), obstacle_length=(0.10, 0.75)
+    )
     x = np.asarray([3.99, 4.01, 4.09, 4.11, 7.2, 7.74, 7.76])
     np.testing.assert_allclose(_height(t, x, n_obs=2), [0, 0.1, 0.1, 0, 0.05, 0.05, 0], atol=1e-6)
     far_side = _height(t, np.asarray([4.05]), np.asarray([tr.OBSTACLE_HALF_WIDTH + 0.1]), n_obs=2)
@@ -110,8 +114,21 @@ def test_height_function_of_obstacles():
 def _standing(body):
     from reflexjax.body import InitialCondition, initial_qpos_qvel
 
-    ic = InitialCondition(speed=0.0, lateral_speed=0.0, ankle_L=90, knee_L=180, hip_L=180, ankle_R=90, knee_R=180,
-                          hip_R=180, roll_L=0, roll_R=0, whole_roll=0, ball_x=0.16, ball_y=0.1)
+    ic = InitialCondition(
+        speed=0.0,
+        lateral_speed=0.0,
+        ankle_L=90,
+        knee_L=180,
+        hip_L=180,
+        ankle_R=90,
+        knee_R=180,
+        hip_R=180,
+        roll_L=0,
+        roll_R=0,
+        whole_roll=0,
+        ball_x=0.16,
+        ball_y=0.1,
+    )
     return initial_qpos_qvel(body, ic)
 
 
@@ -163,8 +180,11 @@ def test_paper_body_has_no_mujoco_contact(paper_body):
     assert not mm.geom_contype.any() and not mm.geom_conaffinity.any()
     assert mm.opt.disableflags & mujoco.mjtDisableBit.mjDSBL_CONTACT
     assert mm.opt.disableflags & mujoco.mjtDisableBit.mjDSBL_CONSTRAINT
-    np.testing.assert_allclose(paper_body.points.local[0], [[0.16, 0.05, -0.08], [0.16, -0.05, -0.08],
-                                                            [-0.04, 0.025, -0.08], [-0.04, -0.025, -0.08]], atol=1e-6)
+    np.testing.assert_allclose(
+        paper_body.points.local[0],
+        [[0.16, 0.05, -0.08], [0.16, -0.05, -0.08], [-0.04, 0.025, -0.08], [-0.04, -0.025, -0.08]],
+        atol=1e-6,
+    )
 
 
 def test_static_standing_weight_and_penetration(paper_body, paper_sim):
@@ -255,10 +275,12 @@ def test_worlds_with_different_terrains_match_each_alone():
     from reflexjax.body import SolverSettings, load_body
     from reflexjax.rollout import Rollout, RolloutConfig
 
-    terrains = [tr.TerrainCfg(),
-                tr.TerrainCfg(kind="stairs", start=0.4, riser=0.05, tread=0.4, steps=4),
-                tr.TerrainCfg(kind="rough", start=0.3, rough_length=2.0, tile=0.5, rough_height=0.03, seed=3),
-                tr.TerrainCfg(kind="obstacles", obstacle_x=(0.5,), obstacle_height=(0.02,), obstacle_length=(0.3,))]
+    terrains = [
+        tr.TerrainCfg(),
+        tr.TerrainCfg(kind="stairs", start=0.4, riser=0.05, tread=0.4, steps=4),
+        tr.TerrainCfg(kind="rough", start=0.3, rough_length=2.0, tile=0.5, rough_height=0.03, seed=3),
+        tr.TerrainCfg(kind="obstacles", obstacle_x=(0.5,), obstacle_height=(0.02,), obstacle_length=(0.3,)),
+    ]
     body = load_body("3d", SolverSettings(timestep=0.0025, contact="paper"), n_obstacles=1)
     ro = Rollout(body, RolloutConfig(duration=0.6, muscle_substeps=2, chunk=0.6), n_tiles=8)
     scns = [ro.scenario(t) for t in terrains]
@@ -289,8 +311,13 @@ def test_hip_load_sensor_sees_the_paper_ground(paper_body):
     def step(carry, _):
         d, g = carry
         phi, dphi = joint_angles(body, d.qpos, d.qvel)
-        d = mjx.forward(m, d.replace(qfrc_applied=generalized_force(body, -400.0 * (phi - phi0) - 4.0 * dphi),
-                                     xfrc_applied=jnp.zeros_like(d.xfrc_applied)))
+        d = mjx.forward(
+            m,
+            d.replace(
+                qfrc_applied=generalized_force(body, -400.0 * (phi - phi0) - 4.0 * dphi),
+                xfrc_applied=jnp.zeros_like(d.xfrc_applied),
+            ),
+        )
         qacc, g, wrench = gr.contact_step(body.settings.ground, body.points, m, d, g, FLAT)
         d = mjx.euler(m, d.replace(qacc=qacc, xfrc_applied=d.xfrc_applied.at[feet].add(wrench)))
         return (d, g), None

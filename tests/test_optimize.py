@@ -84,8 +84,19 @@ def test_smoke_outputs(smoke_runs):
     raw = prm.load_json(a / "best_params.json")
     assert raw.shape == (82,)
     summ = json.loads((a / "summary.json").read_text())
-    for key in ("fell", "distance_m", "steady", "speed_mps", "cost_of_transport", "cost", "generations",
-                "wall_time_s", "optimisation_devices", "final_selection_device", "metabolic_model"):
+    for key in (
+        "fell",
+        "distance_m",
+        "steady",
+        "speed_mps",
+        "cost_of_transport",
+        "cost",
+        "generations",
+        "wall_time_s",
+        "optimisation_devices",
+        "final_selection_device",
+        "metabolic_model",
+    ):
         assert key in summ
     assert summ["generations"] == 2 and summ["metabolic_model"] == "umberger2003"
     assert summ["best_cost_during_run"] == pytest.approx(min(r["best"] for r in log), rel=1e-6)
@@ -115,16 +126,19 @@ def _write(tmp_path, name, text):
     return str(p)
 
 
-@pytest.mark.parametrize("text, needle", [
-    ("[optimizer]\npopulaton = 4\n", "unknown key 'populaton'"),
-    ("[evaluation]\nduration = -1.0\n", "duration"),
-    ("[optimizer]\npopulation = 1\n", "population"),
-    ("[optimizer]\npopulation = 'four'\n", "expected an integer"),
-    ("[body]\ntimestep = 0.0007\n", "timestep"),
-    ("[controller]\ninit_params = 'missing.json'\n", "file not found"),
-    ("[evalution]\nduration = 1.0\n", "unknown section"),
-    ("this is not toml = = \n", "invalid TOML"),
-])
+@pytest.mark.parametrize(
+    "text, needle",
+    [
+        ("[optimizer]\npopulaton = 4\n", "unknown key 'populaton'"),
+        ("[evaluation]\nduration = -1.0\n", "duration"),
+        ("[optimizer]\npopulation = 1\n", "population"),
+        ("[optimizer]\npopulation = 'four'\n", "expected an integer"),
+        ("[body]\ntimestep = 0.0007\n", "timestep"),
+        ("[controller]\ninit_params = 'missing.json'\n", "file not found"),
+        ("[evalution]\nduration = 1.0\n", "unknown section"),
+        ("this is not toml = = \n", "invalid TOML"),
+    ],
+)
 def test_bad_configs_exit_2_with_one_line(tmp_path, text, needle):
     cfg = _write(tmp_path, "bad.toml", text)
     r = call_cli("optimize", cfg, "--out", str(tmp_path / "o"))
@@ -159,8 +173,9 @@ def test_strategies_minimise_a_quadratic(smoke_cfg, strategy):
 
     from reflexjax.optimize import make_strategy
 
-    cfg = dataclasses.replace(smoke_cfg, optimizer=dataclasses.replace(smoke_cfg.optimizer, strategy=strategy,
-                                                                       sigma0=0.3, learning_rate=0.1))
+    cfg = dataclasses.replace(
+        smoke_cfg, optimizer=dataclasses.replace(smoke_cfg.optimizer, strategy=strategy, sigma0=0.3, learning_rate=0.1)
+    )
     x0 = jnp.ones(82)
     strat, params = make_strategy(cfg, 16, x0)
     state = strat.init(jax.random.key(0), x0, params)
@@ -231,8 +246,13 @@ def test_stop_at_target_ends_at_first_target_generation(smoke_cfg, smoke_rollout
     v = cfg.evaluation.v_tgt
 
     def gen(best_cost, best_speed):
-        summ = SimpleNamespace(steps_executed=np.ones(4), fell=np.zeros(4, bool), steady=np.ones(4, bool),
-                               speed=np.array([best_speed, v, v, v]), cost_of_transport=np.ones(4))
+        summ = SimpleNamespace(
+            steps_executed=np.ones(4),
+            fell=np.zeros(4, bool),
+            steady=np.ones(4, bool),
+            speed=np.array([best_speed, v, v, v]),
+            cost_of_transport=np.ones(4),
+        )
         return opt.record(host, state, pop, np.array([best_cost, 1e5 + 1, 1e5 + 2, 2e5]), summ, 1.5, 100)
 
     gen(20.0, v + 0.2)  # steady, too fast
@@ -259,10 +279,25 @@ def test_scenario_cost_worst_or_mean(smoke_cfg, smoke_rollout, tmp_path, how):
     opt = Optimizer(cfg, tmp_path, rollout=smoke_rollout[0])
     dist = np.array([12.0, 16.0, 20.0, 5.0, 30.0, 31.0], np.float32)  # 2 individuals × 3 scenarios, all fell
     z = np.zeros(6, np.float32)
-    summ = Summary(fell=np.ones(6, bool), diverged=np.zeros(6, bool), fall_time=z, duration=z, distance=dist,
-                   steady=np.zeros(6, bool), steps=z, v_avg=np.zeros((6, 2), np.float32), speed=z,
-                   cost_of_transport=z, cot_total=z, energy=z, d_steady=z, yaw_rate=z, heading_change=z,
-                   walk_direction=z, steps_executed=z)
+    summ = Summary(
+        fell=np.ones(6, bool),
+        diverged=np.zeros(6, bool),
+        fall_time=z,
+        duration=z,
+        distance=dist,
+        steady=np.zeros(6, bool),
+        steps=z,
+        v_avg=np.zeros((6, 2), np.float32),
+        speed=z,
+        cost_of_transport=z,
+        cot_total=z,
+        energy=z,
+        d_steady=z,
+        yaw_rate=z,
+        heading_change=z,
+        walk_direction=z,
+        steps_executed=z,
+    )
     fit, logged = opt.score(jax.tree.map(jnp.asarray, summ))
     want = [2 * C0 - 12.0, 2 * C0 - 5.0] if how == "worst" else [2 * C0 - 16.0, 2 * C0 - 22.0]
     np.testing.assert_allclose(np.asarray(fit), want, rtol=0, atol=0.05)

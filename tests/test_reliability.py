@@ -38,13 +38,18 @@ def _one_line_exit_2(r, *needles: str) -> str:
 
 def _snapshot(folder: Path) -> dict[str, tuple[bytes, int]]:
     """Every file under ``folder`` (but the lock) with its bytes and modification time."""
-    return {str(p.relative_to(folder)): (p.read_bytes(), p.stat().st_mtime_ns)
-            for p in sorted(folder.rglob("*")) if p.is_file() and p.name != rf.LOCK_NAME}
+    return {
+        str(p.relative_to(folder)): (p.read_bytes(), p.stat().st_mtime_ns)
+        for p in sorted(folder.rglob("*"))
+        if p.is_file() and p.name != rf.LOCK_NAME
+    }
 
 
 def _log(folder: Path) -> list[dict]:
-    return [{k: v for k, v in json.loads(ln).items() if k not in TIMING}
-            for ln in (folder / "log.jsonl").read_text().splitlines()]
+    return [
+        {k: v for k, v in json.loads(ln).items() if k not in TIMING}
+        for ln in (folder / "log.jsonl").read_text().splitlines()
+    ]
 
 
 def _summary(folder: Path) -> dict:
@@ -60,8 +65,14 @@ def _assert_same_result(ref: Path, other: Path) -> None:
 def _popen(*args: str) -> subprocess.Popen:
     env = dict(os.environ)
     env["PYTHONPATH"] = str(ROOT) + os.pathsep + env.get("PYTHONPATH", "")
-    return subprocess.Popen([sys.executable, "-m", "reflexjax.cli", *args], cwd=str(ROOT), env=env,
-                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    return subprocess.Popen(
+        [sys.executable, "-m", "reflexjax.cli", *args],
+        cwd=str(ROOT),
+        env=env,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
 
 
 @pytest.fixture(scope="module")
@@ -102,10 +113,18 @@ def test_overwrite_moves_the_old_run_aside(tmp_path):
 
 def test_busy_out_exits_2_naming_the_holder(tmp_path):
     d = tmp_path / "busy"
-    holder = subprocess.Popen([sys.executable, "-c", "import sys, time; from reflexjax import runfolder as rf; "
-                               f"rf.claim({str(d)!r}); print('held', flush=True); time.sleep(60)"],
-                              cwd=str(ROOT), stdout=subprocess.PIPE, text=True,
-                              env={**os.environ, "PYTHONPATH": str(ROOT)})
+    holder = subprocess.Popen(
+        [
+            sys.executable,
+            "-c",
+            "import sys, time; from reflexjax import runfolder as rf; "
+            f"rf.claim({str(d)!r}); print('held', flush=True); time.sleep(60)",
+        ],
+        cwd=str(ROOT),
+        stdout=subprocess.PIPE,
+        text=True,
+        env={**os.environ, "PYTHONPATH": str(ROOT)},
+    )
     try:
         assert holder.stdout.readline().strip() == "held"
         line = _one_line_exit_2(call_cli("optimize", str(SMOKE), "--out", str(d)), "in use by", f"pid {holder.pid}")
@@ -185,8 +204,9 @@ def test_resume_without_any_intact_checkpoint_refuses_and_keeps_the_log(copy_of,
     assert (copy_of / "log.jsonl").read_bytes() == log
 
 
-@pytest.mark.parametrize("section, key, value", [("optimizer", "population", 6), ("run", "seed", 7),
-                                                 ("optimizer", "strategy", "sep_cma_es")])
+@pytest.mark.parametrize(
+    "section, key, value", [("optimizer", "population", 6), ("run", "seed", 7), ("optimizer", "strategy", "sep_cma_es")]
+)
 def test_resume_refuses_changed_shape_settings(copy_of, smoke_cfg, smoke_rollout, section, key, value):
     from reflexjax.config import override
 
@@ -271,9 +291,12 @@ def test_read_only_out_is_found_before_any_compute(tmp_path, monkeypatch):
     params = tmp_path / "p.json"
     params.write_text(json.dumps(list(prm.default_raw())))
     t0 = time.perf_counter()
-    for cmd in (("render", str(params), "--out", str(tmp_path / "v")), ("report", str(params), "--out",
-                                                                        str(tmp_path / "r")),
-                ("optimize", str(SMOKE), "--out", str(tmp_path / "o")), ("demo", "--out", str(tmp_path / "d"))):
+    for cmd in (
+        ("render", str(params), "--out", str(tmp_path / "v")),
+        ("report", str(params), "--out", str(tmp_path / "r")),
+        ("optimize", str(SMOKE), "--out", str(tmp_path / "o")),
+        ("demo", "--out", str(tmp_path / "d")),
+    ):
         _one_line_exit_2(call_cli(*cmd), "read-only file system")
     assert time.perf_counter() - t0 < 10
 
@@ -286,21 +309,24 @@ def test_best_params_is_world_readable(tmp_path):
 
 
 # -- validation ------------------------------------------------------------------------------------------------------
-@pytest.mark.parametrize("text, needle", [
-    ("[evaluation]\nv_tgt = nan\n", "[evaluation] v_tgt"),
-    ("[optimizer]\nsigma0 = inf\n", "[optimizer] sigma0"),
-    ("[initial]\nknee_L = nan\n", "[initial] knee_L"),
-    ("[initial]\nhip_R = 500.0\n", "[initial] hip_R"),
-    ("[initial]\nball_x = 1e300\n", "[initial] ball_x"),
-    ("[terrain]\nkind = 'rough'\nrough_length = inf\n", "[terrain] rough_length"),
-    ("[run]\nseed = 18446744073709551616\n", "[run] seed"),
-    ("[run]\nseed = 4294967296\n", "[run] seed"),
-    ("[run]\nseed = -1\n", "[run] seed"),
-    ("[evaluation]\nduration = 1e400\n", "[evaluation] duration"),
-    ("[optimizer]\npopulation = 1000000000\n", "[optimizer] population"),
-    ("[optimizer]\nmax_restarts = 100\n", "[optimizer] max_restarts"),
-    ("# nothing but a comment\n", "empty"),
-])
+@pytest.mark.parametrize(
+    "text, needle",
+    [
+        ("[evaluation]\nv_tgt = nan\n", "[evaluation] v_tgt"),
+        ("[optimizer]\nsigma0 = inf\n", "[optimizer] sigma0"),
+        ("[initial]\nknee_L = nan\n", "[initial] knee_L"),
+        ("[initial]\nhip_R = 500.0\n", "[initial] hip_R"),
+        ("[initial]\nball_x = 1e300\n", "[initial] ball_x"),
+        ("[terrain]\nkind = 'rough'\nrough_length = inf\n", "[terrain] rough_length"),
+        ("[run]\nseed = 18446744073709551616\n", "[run] seed"),
+        ("[run]\nseed = 4294967296\n", "[run] seed"),
+        ("[run]\nseed = -1\n", "[run] seed"),
+        ("[evaluation]\nduration = 1e400\n", "[evaluation] duration"),
+        ("[optimizer]\npopulation = 1000000000\n", "[optimizer] population"),
+        ("[optimizer]\nmax_restarts = 100\n", "[optimizer] max_restarts"),
+        ("# nothing but a comment\n", "empty"),
+    ],
+)
 def test_every_number_is_checked(tmp_path, text, needle):
     cfg = tmp_path / "bad.toml"
     cfg.write_text(text)
@@ -330,23 +356,30 @@ def test_bad_parameter_files(tmp_path, case):
         doc = json.dumps({"format": prm.FORMAT, "params": vals, "meta": {"config": {"evaluation": {"v_tgt": 99.0}}}})
     p = tmp_path / "p.json"
     p.write_text(doc)
-    needle = {"huge integer": "G_VAS1", "deep nesting": "nested", "duplicate key": "duplicate key 'G_VAS1'",
-              "bad meta.config": "v_tgt"}[case]
+    needle = {
+        "huge integer": "G_VAS1",
+        "deep nesting": "nested",
+        "duplicate key": "duplicate key 'G_VAS1'",
+        "bad meta.config": "v_tgt",
+    }[case]
     _one_line_exit_2(call_cli("params", "check", str(p)), needle)
     _one_line_exit_2(call_cli("evaluate", str(p), "--json"), needle)
 
 
-@pytest.mark.parametrize("args, needle", [
-    (("evaluate", "P", "--duration", "inf"), "--duration"),
-    (("evaluate", "P", "--duration", "1e9"), "(0, 3600]"),
-    (("sweep", str(ROOT / "experiments" / "smoke_sweep.toml"), "--generations", "0"), "--generations"),
-    (("sweep", str(ROOT / "experiments" / "smoke_sweep.toml"), "--time-limit", "-1"), "--time-limit"),
-    (("optimize", str(SMOKE), "--generations", "0"), "generations"),
-    (("optimize",), "the following arguments are required: config"),
-    (("optimize", str(SMOKE), "--generations", "two"), "invalid int value"),
-    (("frobnicate",), "invalid choice"),
-    ((), "required"),
-])
+@pytest.mark.parametrize(
+    "args, needle",
+    [
+        (("evaluate", "P", "--duration", "inf"), "--duration"),
+        (("evaluate", "P", "--duration", "1e9"), "(0, 3600]"),
+        (("sweep", str(ROOT / "experiments" / "smoke_sweep.toml"), "--generations", "0"), "--generations"),
+        (("sweep", str(ROOT / "experiments" / "smoke_sweep.toml"), "--time-limit", "-1"), "--time-limit"),
+        (("optimize", str(SMOKE), "--generations", "0"), "generations"),
+        (("optimize",), "the following arguments are required: config"),
+        (("optimize", str(SMOKE), "--generations", "two"), "invalid int value"),
+        (("frobnicate",), "invalid choice"),
+        ((), "required"),
+    ],
+)
 def test_range_and_usage_errors_are_one_line(tmp_path, args, needle):
     params = tmp_path / "p.json"
     prm.save_json(params, prm.default_raw())
@@ -447,8 +480,10 @@ def test_kill_9_at_random_moments_then_resume_gives_the_uninterrupted_result(ref
         if p.poll() is None:
             p.send_signal(signal.SIGTERM)
         _, err = p.communicate()
-        print(f"2 x SIGTERM at {t_stop - t_start:.1f} s (rc {p.returncode}): {_state(out)}; "
-              + " | ".join(ln for ln in err.splitlines() if ln.startswith("reflexjax:")))
+        print(
+            f"2 x SIGTERM at {t_stop - t_start:.1f} s (rc {p.returncode}): {_state(out)}; "
+            + " | ".join(ln for ln in err.splitlines() if ln.startswith("reflexjax:"))
+        )
         assert p.returncode in (0, 130, 143), (p.returncode, err[-3000:])  # never a crash (139) or a traceback
         assert "Traceback" not in err and (p.returncode == 0 or "reflexjax: SIGTERM" in err), err[-3000:]
         kills += 1
@@ -465,8 +500,11 @@ def _state(out: Path) -> str:
     ck = sorted(p.name for p in (out / "checkpoints").iterdir()) if (out / "checkpoints").is_dir() else []
     recs, bad = rf.read_log(out / "log.jsonl")
     res = [n for n in ("best_params.json", "summary.json") if (out / n).exists()]
-    return (f"checkpoints {ck or 'none'}, log generations {[r['generation'] for r in recs]}"
-            + (f" + {bad} partial line" if bad else "") + (f", {' '.join(res)}" if res else ""))
+    return (
+        f"checkpoints {ck or 'none'}, log generations {[r['generation'] for r in recs]}"
+        + (f" + {bad} partial line" if bad else "")
+        + (f", {' '.join(res)}" if res else "")
+    )
 
 
 def _holds_lock(out: Path, pid: int) -> bool:

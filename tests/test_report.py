@@ -64,8 +64,15 @@ def test_cycle_csv_finite(report_dir: Path):
     assert data.shape == (report.N_POINTS, len(header))
     assert np.all(np.isfinite(data))
     np.testing.assert_allclose(data[:, 0], np.linspace(0, 100, report.N_POINTS))
-    for key in ("hip_flexion_deg", "knee_flexion_deg", "ankle_dorsiflexion_deg", "grf_vertical_bw", "A_SOL",
-                "contrib_SOL_M1", "hip_flexion_deg_sd"):
+    for key in (
+        "hip_flexion_deg",
+        "knee_flexion_deg",
+        "ankle_dorsiflexion_deg",
+        "grf_vertical_bw",
+        "A_SOL",
+        "contrib_SOL_M1",
+        "hip_flexion_deg_sd",
+    ):
         assert key in header, key
 
 
@@ -136,8 +143,14 @@ def _mp4_frames(path: Path) -> tuple[int, int, int]:
 
     import imageio_ffmpeg
 
-    p = subprocess.run([imageio_ffmpeg.get_ffmpeg_exe(), "-nostdin", "-i", str(path), "-f", "null", "-"],
-                       capture_output=True, text=True, close_fds=False, stdin=subprocess.DEVNULL, timeout=60)
+    p = subprocess.run(
+        [imageio_ffmpeg.get_ffmpeg_exe(), "-nostdin", "-i", str(path), "-f", "null", "-"],
+        capture_output=True,
+        text=True,
+        close_fds=False,
+        stdin=subprocess.DEVNULL,
+        timeout=60,
+    )
     frames = re.findall(r"frame=\s*(\d+)", p.stderr)
     size = re.search(r"Video: .*?, (\d+)x(\d+)", p.stderr)
     assert frames and size, p.stderr[-500:]

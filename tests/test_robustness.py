@@ -45,8 +45,12 @@ def test_parse_and_user_errors(tmp_path) -> None:
     assert (a.onsets, a.iters, a.max_impulse, a.out) == ("0,10,20,30,40", 8, 150.0, "out/robustness_push")
     assert a.directions.split(",") == list(rb.DIRECTIONS)
     assert a.func is rb.push_command
-    for argv in (["terrain", "x.json", "--trials", "0"], ["terrain", "x.json", "--heights", "0,-1"],
-                 ["push", "x.json", "--directions", "up"], ["push", "x.json", "--iters", "0"]):
+    for argv in (
+        ["terrain", "x.json", "--trials", "0"],
+        ["terrain", "x.json", "--heights", "0,-1"],
+        ["push", "x.json", "--directions", "up"],
+        ["push", "x.json", "--iters", "0"],
+    ):
         with pytest.raises(UserError):
             a = p.parse_args(["robustness", *argv])
             a.func(a)
@@ -77,13 +81,27 @@ def test_terrain_counts_add_up(tmp_path) -> None:
     crossed = np.array([[True, True, False, False]])
     fell = np.array([[False, True, True, False]])
     z = np.zeros((1, 4))
-    res = rb.TerrainResult(heights_cm=np.array([2.0]), seeds=np.arange(4), duration=33.3, x0=0.0, x_cross=31.0,
-                           distance=z + 20.0, fell=fell, fall_time=z, crossed=crossed, profile_max=z + 0.02,
-                           calls=[])
+    res = rb.TerrainResult(
+        heights_cm=np.array([2.0]),
+        seeds=np.arange(4),
+        duration=33.3,
+        x0=0.0,
+        x_cross=31.0,
+        distance=z + 20.0,
+        fell=fell,
+        fall_time=z,
+        crossed=crossed,
+        profile_max=z + 0.02,
+        calls=[],
+    )
     rb.write_terrain(res, tmp_path)
     (row,) = _rows(tmp_path / "terrain.csv")
-    assert (row["crossed"], row["fell_before_crossing"], row["timeout"], row["fell_after_crossing"]) == \
-        ("2", "1", "1", "1")
+    assert (row["crossed"], row["fell_before_crossing"], row["timeout"], row["fell_after_crossing"]) == (
+        "2",
+        "1",
+        "1",
+        "1",
+    )
     assert row["survival_pct"] == "50.0"
     assert (row["survival_ci95_lo_pct"], row["survival_ci95_hi_pct"]) == ("15.0", "85.0")  # Wilson, 2 of 4
     line = rb.terrain_table(res).splitlines()[2].split()
@@ -124,8 +142,9 @@ def test_terrain_tiny(gait, tmp_path) -> None:
 @pytest.fixture(scope="module")
 def push_exp(gait):
     raw, cfg = gait
-    return rb.PushExperiment(raw, cfg, onsets_pct=[20.0], directions=["forward"], post=0.5, t_hs=0.3, period=1.0,
-                             verbose=False)
+    return rb.PushExperiment(
+        raw, cfg, onsets_pct=[20.0], directions=["forward"], post=0.5, t_hs=0.3, period=1.0, verbose=False
+    )
 
 
 def test_push_zero_survives_huge_falls(push_exp) -> None:

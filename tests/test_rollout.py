@@ -50,9 +50,25 @@ def test_nan_world_falls_and_poisons_nothing(batch_result):
 
 
 def _summary(**kw) -> Summary:
-    base = dict(fell=False, diverged=False, fall_time=20.0, duration=20.0, distance=24.0, steady=True, steps=30,
-                v_avg=np.array([1.2, 0.0]), speed=1.2, cost_of_transport=5.0, cot_total=5.0, energy=1.0,
-                d_steady=0.05, yaw_rate=0.0, heading_change=0.0, walk_direction=0.0, steps_executed=1)
+    base = dict(
+        fell=False,
+        diverged=False,
+        fall_time=20.0,
+        duration=20.0,
+        distance=24.0,
+        steady=True,
+        steps=30,
+        v_avg=np.array([1.2, 0.0]),
+        speed=1.2,
+        cost_of_transport=5.0,
+        cot_total=5.0,
+        energy=1.0,
+        d_steady=0.05,
+        yaw_rate=0.0,
+        heading_change=0.0,
+        walk_direction=0.0,
+        steps_executed=1,
+    )
     base.update(kw)
     return Summary(**{k: jnp.asarray(v) for k, v in base.items()})
 
@@ -105,8 +121,9 @@ def test_cost_heading_uses_walking_direction():
     from reflexjax.cost import cost_for
 
     tgt = np.radians(50.0)
-    turned = _summary(v_avg=np.array([1.2 * np.cos(0.5), 1.2 * np.sin(0.5)]), walk_direction=0.5,
-                      heading_change=1.5)  # trunk yaw at the end is irrelevant
+    turned = _summary(
+        v_avg=np.array([1.2 * np.cos(0.5), 1.2 * np.sin(0.5)]), walk_direction=0.5, heading_change=1.5
+    )  # trunk yaw at the end is irrelevant
     assert float(cost_for("heading", turned, 1.2, 100.0, 50.0)) == pytest.approx(5.0 + 100 * (tgt - 0.5), rel=1e-5)
     past = _summary(walk_direction=1.0)
     assert float(cost_for("heading", past, 1.2, 100.0, 50.0)) == pytest.approx(5.0, rel=1e-5)
@@ -147,8 +164,7 @@ def test_schedule_switches_at_heel_strikes(smoke_cfg, batch_result):
 def test_scheduled_control_index():
     from reflexjax.rollout import scheduled_control
 
-    seq = jax.vmap(prm.to_control)(jnp.asarray(np.stack([prm.default_raw() * f for f in (1.0, 0.9, 0.8)]),
-                                               jnp.float32))
+    seq = jax.vmap(prm.to_control)(jnp.asarray(np.stack([prm.default_raw() * f for f in (1.0, 0.9, 0.8)]), jnp.float32))
     leaf = lambda c: np.concatenate([np.ravel(a) for a in jax.tree.leaves(c)])
     ref = [leaf(jax.tree.map(lambda a, k=k: a[k], seq)) for k in range(3)]
     assert not np.array_equal(ref[0], ref[1]) and not np.array_equal(ref[1], ref[2])

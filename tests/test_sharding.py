@@ -16,11 +16,17 @@ def test_four_host_devices_match_one():
     env["XLA_FLAGS"] = (env.get("XLA_FLAGS", "") + " --xla_force_host_platform_device_count=4").strip()
     env["PYTHONPATH"] = str(ROOT) + os.pathsep + env.get("PYTHONPATH", "")
     env["JAX_PLATFORMS"] = "cpu"
-    r = subprocess.run([sys.executable, str(ROOT / "tests" / "scripts" / "shard_compare.py"), "4"],
-                       capture_output=True, text=True, timeout=1200, env=env, cwd=str(ROOT))
+    r = subprocess.run(
+        [sys.executable, str(ROOT / "tests" / "scripts" / "shard_compare.py"), "4"],
+        capture_output=True,
+        text=True,
+        timeout=1200,
+        env=env,
+        cwd=str(ROOT),
+    )
     assert r.returncode == 0, r.stderr[-3000:]
     line = [ln for ln in r.stdout.splitlines() if ln.startswith("RESULT ")][-1]
-    res = json.loads(line[len("RESULT "):])
+    res = json.loads(line[len("RESULT ") :])
     assert res["n_devices"] == 4
     one, four = res["runs"]["1"], res["runs"]["4"]
     # the same CMA-ES state and key give bit-identical populations (ask runs replicated)

@@ -435,9 +435,7 @@ def test_M9_stop_leg():
     ctrl = make_ctrl(S_thr=0.3, **M9_GAINS)
     _, out = step(ctrl, make_aff(lce={HAM: 0.9}, alpha_tgt_s=1.2), make_state(latch_r=(1, 1, 0, 0)))
     ham = 11.3 * (0.9 - (1 - 0.32712 * (1.2 + 0.05 - 43.434 * deg)))  # = 0.6884
-    expect_contrib(
-        out, {(R, HAM, 9): ham, (R, BFSH, 9): -1.117 * (ham - 0.3), (R, GAS, 9): 0.6804 * (ham - 0.3)}
-    )
+    expect_contrib(out, {(R, HAM, 9): ham, (R, BFSH, 9): -1.117 * (ham - 0.3), (R, GAS, 9): 0.6804 * (ham - 0.3)})
     ctrl = make_ctrl(S_thr=0.8, **M9_GAINS)  # above S_HAM,9: co-stimulation rectified to 0
     _, out = step(ctrl, make_aff(lce={HAM: 0.9}, alpha_tgt_s=1.2), make_state(latch_r=(1, 1, 0, 0)))
     expect_contrib(out, {(R, HAM, 9): ham})

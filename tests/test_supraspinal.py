@@ -70,16 +70,12 @@ def test_select_larger_error():
 
 def test_select_euclidean_not_l1():
     # L errors (0.3, 0): ‖·‖₂ = 0.3, ‖·‖₁ = 0.3; R errors (0.2, 0.2): ‖·‖₂ = 0.2828, ‖·‖₁ = 0.4
-    sel = select_swing_leg(
-        jnp.array([1.3, 1.2]), jnp.array([1.6, 1.8]), jnp.array([1.0, 1.0]), jnp.array([1.6, 1.6])
-    )
+    sel = select_swing_leg(jnp.array([1.3, 1.2]), jnp.array([1.6, 1.8]), jnp.array([1.0, 1.0]), jnp.array([1.6, 1.6]))
     np.testing.assert_array_equal(sel, [1.0, 0.0])
 
 
 def test_select_tie_is_left():
-    sel = select_swing_leg(
-        jnp.array([1.2, 1.2]), jnp.array([1.6, 1.6]), jnp.array([1.0, 1.4]), jnp.array([1.6, 1.6])
-    )
+    sel = select_swing_leg(jnp.array([1.2, 1.2]), jnp.array([1.6, 1.6]), jnp.array([1.0, 1.4]), jnp.array([1.6, 1.6]))
     np.testing.assert_array_equal(sel, [1.0, 0.0])  # |−0.2| = |+0.2|
 
 

@@ -17,33 +17,33 @@ EXP = ROOT / "experiments"
 def _sweep_file(tmp_path, extra_run: str = "", head: str = "") -> str:
     p = tmp_path / "sweep.toml"
     p.write_text(f'''[sweep]
-out = "{tmp_path / 'out'}"
+out = "{tmp_path / "out"}"
 generations = 2
 {head}
 [[runs]]
 name = "stairs"
-config = "{EXP / 'smoke_terrain.toml'}"
+config = "{EXP / "smoke_terrain.toml"}"
 
 [[runs]]
 name = "slope"
-config = "{EXP / 'smoke_slope.toml'}"
+config = "{EXP / "smoke_slope.toml"}"
 seed = 3
 {extra_run}''')
     return str(p)
 
 
-BLOWUP = '''
+BLOWUP = """
 [[runs]]
 name = "blowup"
 config = "{cfg}"
-'''
+"""
 
 
 @pytest.fixture(scope="module")
 def blowup_cfg(tmp_path_factory):
     """A run whose every world diverges: launched at 9.5 m/s (beyond the 8 m/s divergence bound)."""
     d = tmp_path_factory.mktemp("blowup")
-    text = (EXP / "smoke_slope.toml").read_text().replace('[terrain]', '[initial]\nspeed = 9.5\n\n[terrain]')
+    text = (EXP / "smoke_slope.toml").read_text().replace("[terrain]", "[initial]\nspeed = 9.5\n\n[terrain]")
     (d / "blowup.toml").write_text(text)
     return d / "blowup.toml"
 
@@ -102,11 +102,11 @@ def test_sweep_run_stops_at_target_others_go_on(sweep_result, tmp_path, monkeypa
     text = (EXP / "smoke_slope.toml").read_text()
     slope.write_text(text.replace("[optimizer]", "[optimizer]\nstop_at_target = true"))
     (tmp_path / "sweep.toml").write_text(f'''[sweep]
-out = "{tmp_path / 'out'}"
+out = "{tmp_path / "out"}"
 generations = 4
 [[runs]]
 name = "stairs"
-config = "{EXP / 'smoke_terrain.toml'}"
+config = "{EXP / "smoke_terrain.toml"}"
 [[runs]]
 name = "slope"
 config = "{slope}"
@@ -115,21 +115,26 @@ seed = 3
     monkeypatch.setattr(Optimizer, "at_target", lambda self, stats: stats.generation >= 3)
     runs, sweep_out = load_sweep(tmp_path / "sweep.toml")
     summary = Sweep(runs, sweep_out).run(resume=True, finish=False)
-    gens = {n: [json.loads(ln)["generation"] for ln in (sweep_out / n / "log.jsonl").read_text().splitlines()]
-            for n in ("stairs", "slope")}
+    gens = {
+        n: [json.loads(ln)["generation"] for ln in (sweep_out / n / "log.jsonl").read_text().splitlines()]
+        for n in ("stairs", "slope")
+    }
     assert gens == {"stairs": [1, 2, 3, 4], "slope": [1, 2, 3]}
     last = sorted((sweep_out / "slope" / "checkpoints").glob("gen_*"))[-1]
     host = json.loads((last / "host.json").read_text())
     assert host["target_generation"] == 3 and summary["generation_calls"] == 2
 
 
-@pytest.mark.parametrize("extra, head, msg", [
-    ('\n[[runs]]\nname = "x"\nconfig = "nope.toml"\n', "", "config file not found"),
-    ('\n[[runs]]\nname = "slope"\nconfig = "' + str(EXP / "smoke_slope.toml") + '"\n', "", "duplicate run name"),
-    ('\n[[runs]]\nname = "fine"\nconfig = "' + str(EXP / "smoke.toml") + '"\n', "", "differs from"),
-    ("", "colour = 3", "unknown key 'colour'"),
-    ('\n[[runs]]\nname = "y"\nconfig = "' + str(EXP / "smoke_slope.toml") + '"\nseeds = 2\n', "", "unknown key"),
-])
+@pytest.mark.parametrize(
+    "extra, head, msg",
+    [
+        ('\n[[runs]]\nname = "x"\nconfig = "nope.toml"\n', "", "config file not found"),
+        ('\n[[runs]]\nname = "slope"\nconfig = "' + str(EXP / "smoke_slope.toml") + '"\n', "", "duplicate run name"),
+        ('\n[[runs]]\nname = "fine"\nconfig = "' + str(EXP / "smoke.toml") + '"\n', "", "differs from"),
+        ("", "colour = 3", "unknown key 'colour'"),
+        ('\n[[runs]]\nname = "y"\nconfig = "' + str(EXP / "smoke_slope.toml") + '"\nseeds = 2\n', "", "unknown key"),
+    ],
+)
 def test_bad_sweeps(tmp_path, extra, head, msg):
     with pytest.raises(UserError, match=msg):
         load_sweep(_sweep_file(tmp_path, extra, head))

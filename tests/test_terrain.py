@@ -61,8 +61,9 @@ def test_rough_ramp_scales_the_same_draws():
 
 
 def test_obstacles_profile():
-    t = tr.TerrainCfg(kind="obstacles", obstacle_x=(2.0, 4.0), obstacle_height=(0.1, 0.05),
-                      obstacle_length=(0.1, 0.75), length=20.0)
+    t = tr.TerrainCfg(
+        kind="obstacles", obstacle_x=(2.0, 4.0), obstacle_height=(0.1, 0.05), obstacle_length=(0.1, 0.75), length=20.0
+    )
     pos, size = tr.obstacle_boxes(t, 3)
     np.testing.assert_allclose(pos[:2], [[2.05, 0.0, 0.05], [4.375, 0.0, 0.025]], atol=1e-6)
     np.testing.assert_allclose(size[:2, [0, 2]], [[0.05, 0.05], [0.375, 0.025]], atol=1e-6)
@@ -97,8 +98,9 @@ def test_point_contact_boxes_and_pairing():
     from reflexjax.body import load_body
 
     ep, hp = map(jnp.asarray, tr.padded_tiles(GRID, 9))
-    xy = jnp.asarray([[[0.85, 0.1], [0.95, -0.1], [0.6, 0.1], [0.55, -0.1]],
-                      [[2.5, 0.3], [1.19, 0.3], [1.21, 0.3], [-3.0, 0.3]]])
+    xy = jnp.asarray(
+        [[[0.85, 0.1], [0.95, -0.1], [0.6, 0.1], [0.55, -0.1]], [[2.5, 0.3], [1.19, 0.3], [1.21, 0.3], [-3.0, 0.3]]]
+    )
     pos = np.asarray(tr.point_boxes(ep, hp, xy))
     assert pos.shape == (2, 4, 3)
     np.testing.assert_allclose(pos[..., :2], np.asarray(xy), atol=1e-6)  # under the sphere
@@ -114,7 +116,8 @@ def test_point_contact_boxes_and_pairing():
                 for k2 in range(4):
                     b = body.tile_ids[leg2, k2]
                     touch = bool(m.geom_contype[g] & m.geom_conaffinity[b]) or bool(
-                        m.geom_contype[b] & m.geom_conaffinity[g])
+                        m.geom_contype[b] & m.geom_conaffinity[g]
+                    )
                     assert touch == (leg == leg2 and k == k2), (leg, k, leg2, k2)
     assert np.all(body.contact_leg >= 0) and len(body.contact_leg) == 8  # 8 contact slots, as on the plane
 
@@ -127,39 +130,49 @@ def test_slope_gravity():
     assert np.allclose(tr.gravity(tr.TerrainCfg()), [0, 0, -9.81])
 
 
-@pytest.mark.parametrize("terrain, msg", [
-    ({"kind": "slope", "grade": 80.0}, "grade"),
-    ({"kind": "stairs", "riser": -0.1}, "riser"),
-    ({"kind": "stairs", "tread": 0.0}, "tread"),
-    ({"kind": "hill"}, "kind"),
-    ({"kind": "flat", "grade": 3.0}, "grade"),
-    ({"kind": "stairs", "stairs": 3}, "unknown key 'stairs'"),
-    ({"kind": "obstacles", "obstacle_x": [1.0], "obstacle_height": [0.1, 0.2], "obstacle_length": [0.1]},
-     "obstacle_x"),
-    ({"kind": "obstacles", "obstacle_x": "far"}, "list of numbers"),
-    ({"kind": "rough", "rough_height": 0.5}, "rough_height"),
-    ({"kind": "rough", "tile": 0.1}, "tile"),
-    ({"kind": "rough", "contact": "wall"}, "contact"),
-    ({"kind": "obstacles", "obstacle_x": [1.0], "obstacle_height": [-0.1], "obstacle_length": [0.1]},
-     "obstacle_height"),
-])
+@pytest.mark.parametrize(
+    "terrain, msg",
+    [
+        ({"kind": "slope", "grade": 80.0}, "grade"),
+        ({"kind": "stairs", "riser": -0.1}, "riser"),
+        ({"kind": "stairs", "tread": 0.0}, "tread"),
+        ({"kind": "hill"}, "kind"),
+        ({"kind": "flat", "grade": 3.0}, "grade"),
+        ({"kind": "stairs", "stairs": 3}, "unknown key 'stairs'"),
+        (
+            {"kind": "obstacles", "obstacle_x": [1.0], "obstacle_height": [0.1, 0.2], "obstacle_length": [0.1]},
+            "obstacle_x",
+        ),
+        ({"kind": "obstacles", "obstacle_x": "far"}, "list of numbers"),
+        ({"kind": "rough", "rough_height": 0.5}, "rough_height"),
+        ({"kind": "rough", "tile": 0.1}, "tile"),
+        ({"kind": "rough", "contact": "wall"}, "contact"),
+        (
+            {"kind": "obstacles", "obstacle_x": [1.0], "obstacle_height": [-0.1], "obstacle_length": [0.1]},
+            "obstacle_height",
+        ),
+    ],
+)
 def test_bad_terrain_configs(terrain, msg):
     with pytest.raises(UserError, match=msg) as e:
         from_dict({"terrain": terrain}, source="t.toml")
     assert "\n" not in str(e.value) and "[terrain]" in str(e.value)
 
 
-@pytest.mark.parametrize("data, msg", [
-    ({"schedule": {"switch_time": -1.0}}, r"\[schedule\] switch_time"),
-    ({"schedule": {"switch_time": 30.0}}, r"\[schedule\] switch_time"),
-    ({"schedule": {"switch_time": 2.0, "steps": -1}}, r"\[schedule\] steps"),
-    ({"schedule": {"switch_time": 2.0, "before": "missing.json"}}, r"\[schedule\] before file not found"),
-    ({"schedule": {"switch_time": 2.0, "step": 2}}, "unknown key 'step'"),
-    ({"schedule": {"switch_time": 2.0}, "controller": {"asymmetric": True}}, "asymmetric"),
-    ({"evaluation": {"cost": "yaw"}}, r"\[evaluation\] cost"),
-    ({"evaluation": {"cost": "heading", "heading_tgt": 270.0}}, "heading_tgt"),
-    ({"body": {"muscle_substeps": 5, "muscle_unroll": 6}}, "muscle_unroll"),
-])
+@pytest.mark.parametrize(
+    "data, msg",
+    [
+        ({"schedule": {"switch_time": -1.0}}, r"\[schedule\] switch_time"),
+        ({"schedule": {"switch_time": 30.0}}, r"\[schedule\] switch_time"),
+        ({"schedule": {"switch_time": 2.0, "steps": -1}}, r"\[schedule\] steps"),
+        ({"schedule": {"switch_time": 2.0, "before": "missing.json"}}, r"\[schedule\] before file not found"),
+        ({"schedule": {"switch_time": 2.0, "step": 2}}, "unknown key 'step'"),
+        ({"schedule": {"switch_time": 2.0}, "controller": {"asymmetric": True}}, "asymmetric"),
+        ({"evaluation": {"cost": "yaw"}}, r"\[evaluation\] cost"),
+        ({"evaluation": {"cost": "heading", "heading_tgt": 270.0}}, "heading_tgt"),
+        ({"body": {"muscle_substeps": 5, "muscle_unroll": 6}}, "muscle_unroll"),
+    ],
+)
 def test_bad_schedule_configs(data, msg, tmp_path):
     """Unsteady-behaviour configs ([schedule], spec §8) are validated like every other section."""
     with pytest.raises(UserError, match=msg) as e:
@@ -199,8 +212,9 @@ def test_worlds_with_different_terrains_one_call(terrain_rollout):
     wall_t = tr.TerrainCfg(kind="obstacles", obstacle_x=(0.3,), obstacle_height=(0.4,), obstacle_length=(0.2,))
     wall = ro.scenario(wall_t)  # a 40 cm box in the swing foot's path
     uphill = flat.replace(gravity=jnp.asarray(tr.gravity(tr.TerrainCfg(kind="slope", grade=30.0))))
-    push_fwd = flat.replace(push_force=jnp.asarray([300.0, 0.0, 0.0]), push_t0=jnp.asarray(0.0),
-                            push_t1=jnp.asarray(0.2))
+    push_fwd = flat.replace(
+        push_force=jnp.asarray([300.0, 0.0, 0.0]), push_t0=jnp.asarray(0.0), push_t1=jnp.asarray(0.2)
+    )
     scns = sc.stack([flat, stairs, wall, uphill, push_fwd])
     s = jax.tree.map(np.asarray, world(jnp.stack([raw] * 5), scns))
     assert np.all(np.isfinite(s.distance))
@@ -217,8 +231,9 @@ def test_world_fn_equals_solo_run(terrain_rollout):
     ro, world = terrain_rollout
     raw = jnp.asarray(prm.default_raw(), jnp.float32)
     stairs = ro.scenario()
-    wild = stairs.replace(push_force=jnp.asarray([0.0, 5000.0, 0.0]), push_t0=jnp.asarray(0.0),
-                          push_t1=jnp.asarray(0.5))
+    wild = stairs.replace(
+        push_force=jnp.asarray([0.0, 5000.0, 0.0]), push_t0=jnp.asarray(0.0), push_t1=jnp.asarray(0.5)
+    )
     pair = jax.tree.map(np.asarray, world(jnp.stack([raw, raw]), sc.stack([stairs, wild])))
     pair2 = jax.tree.map(np.asarray, world(jnp.stack([raw, raw]), sc.stack([stairs, stairs])))
     assert pair.fell[1]  # 2.5 kN sideways for 0.5 s

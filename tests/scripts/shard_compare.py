@@ -32,8 +32,13 @@ with tempfile.TemporaryDirectory() as tmp:
         host, state = opt.start(False)
         _, _, gen = opt.gen_fn(host["population"])
         state, pop, fit, summ = gen(state, opt.key(0, 0))
-        out[devices] = {"pop": np.asarray(pop).tolist(), "distance": np.asarray(summ.distance).tolist(),
-                        "energy": np.asarray(summ.energy).tolist(), "fell": np.asarray(summ.fell).tolist(),
-                        "steps": np.asarray(summ.steps).tolist(), "mean": np.asarray(state.mean).tolist(),
-                        "fit": np.asarray(fit).tolist()}
+        out[devices] = {
+            "pop": np.asarray(pop).tolist(),
+            "distance": np.asarray(summ.distance).tolist(),
+            "energy": np.asarray(summ.energy).tolist(),
+            "fell": np.asarray(summ.fell).tolist(),
+            "steps": np.asarray(summ.steps).tolist(),
+            "mean": np.asarray(state.mean).tolist(),
+            "fit": np.asarray(fit).tolist(),
+        }
 print("RESULT " + json.dumps({"n_devices": len(jax.devices()), "runs": out}))
