@@ -4,7 +4,7 @@ VENV ?= .venv
 BIN := $(VENV)/bin
 export JAX_PLATFORMS ?=
 
-.PHONY: install test demo bench lint clean
+.PHONY: install test test-fast demo bench lint clean
 
 install: $(VENV)/.installed
 
@@ -14,8 +14,11 @@ $(VENV)/.installed: pyproject.toml
 	$(BIN)/python -m pip install -q -e ".[dev]"
 	touch $@
 
-test: install
+test: lint
 	$(BIN)/python -m pytest tests
+
+test-fast: lint
+	$(BIN)/python -m pytest tests -m fast
 
 demo: install
 	$(BIN)/reflexjax demo --out out/demo
@@ -25,6 +28,7 @@ bench: install
 
 lint: install
 	$(BIN)/ruff check reflexjax tests benchmarks
+	$(BIN)/ruff format --check reflexjax tests benchmarks
 
 clean:
 	rm -rf out runs .pytest_cache

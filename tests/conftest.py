@@ -17,6 +17,28 @@ import pytest  # noqa: E402
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
+# The fast tier (`make test-fast`, `pytest -m fast`): the unit tests of the model core, the ground laws, the
+# configs and the package layout; no test here compiles a whole-body rollout of more than a few steps.
+FAST_MODULES = {
+    "test_architecture", "test_delay", "test_experiments", "test_ground", "test_metabolic", "test_muscle",
+    "test_params", "test_spinal", "test_supraspinal", "test_terrain",
+}  # fmt: skip
+SLOW_TESTS = {  # the few tests of those modules that roll out several worlds for a second or more
+    "test_ground.py::test_worlds_with_different_terrains_match_each_alone",
+    "test_ground.py::test_hip_load_sensor_sees_the_paper_ground",
+    "test_terrain.py::test_worlds_with_different_terrains_one_call",
+    "test_terrain.py::test_world_fn_equals_solo_run",
+}
+
+
+def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item]) -> None:
+    """Mark the fast tier (see FAST_MODULES)."""
+    for item in items:
+        module = item.path.stem
+        name = f"{item.path.name}::{item.originalname}"
+        if module in FAST_MODULES and name not in SLOW_TESTS:
+            item.add_marker(pytest.mark.fast)
+
 
 @pytest.fixture(scope="session")
 def root() -> Path:
