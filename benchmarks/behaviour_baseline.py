@@ -22,7 +22,7 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 import reflexjax  # noqa: E402,F401
 from reflexjax import params as prm  # noqa: E402
-from reflexjax.optimize import device_name, summary_dict  # noqa: E402
+from reflexjax.evaluate import device_name, summary_dict  # noqa: E402
 from reflexjax.sweep import Sweep, load_sweep  # noqa: E402
 
 

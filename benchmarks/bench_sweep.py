@@ -24,7 +24,8 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 import reflexjax  # noqa: E402,F401
 from reflexjax.config import override  # noqa: E402
-from reflexjax.optimize import Optimizer, device_name  # noqa: E402
+from reflexjax.evaluate import device_name  # noqa: E402
+from reflexjax.optimize import Optimizer  # noqa: E402
 from reflexjax.sweep import Sweep, load_sweep  # noqa: E402
 
 

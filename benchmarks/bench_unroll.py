@@ -24,7 +24,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 import reflexjax  # noqa: E402,F401
 from reflexjax import params as prm  # noqa: E402
 from reflexjax.config import init_params_path, load_config, override  # noqa: E402
-from reflexjax.optimize import build_rollout, device_name  # noqa: E402
+from reflexjax.evaluate import build_rollout, device_name  # noqa: E402
 
 
 def main() -> None:

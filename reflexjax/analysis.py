@@ -29,7 +29,10 @@ from reflexjax import params as prm
 from reflexjax import scenario as scn_mod
 from reflexjax import spinal as sp
 from reflexjax import terrain as tr
-from reflexjax.errors import UserError, output_folder
+from reflexjax.errors import UserError
+from reflexjax.evaluate import cached_rollout, load_run
+from reflexjax.gait import find_cycle
+from reflexjax.runfolder import ensure_dir
 
 MUSCLES = sp.MUSCLES
 MODULES = tuple(f"M{i}" for i in range(1, sp.N_MODULES + 1))
@@ -205,24 +208,11 @@ def _check_duration(duration: float | None, default: float) -> float:
     return _check("--duration", default if duration is None else duration, 0.0, 3600.0, lo_open=True)
 
 
-def load_inputs(params: str | Path, config: str | None) -> tuple[np.ndarray, Any]:
-    """Raw parameters and config as ``reflexjax evaluate`` picks them: ``--config`` if given, else the file's
-    ``meta.config`` (written by ``optimize``), else the embedded default."""
-    from reflexjax.config import Config, config_from_params_meta, load_config
-
-    raw = prm.load_json(params)
-    if config is not None:
-        return raw, load_config(config)
-    return raw, config_from_params_meta(params) or Config()
-
-
 def _rollout(cfg: Any, duration: float) -> Any:
-    from reflexjax.report import cached_rollout
-
     return cached_rollout(cfg, duration)
 
 
-_make_dir = output_folder  # (errors.output_folder)
+_make_dir = ensure_dir  # the output folder, checked writable (one-line UserError)
 
 
 def _plt():
@@ -549,7 +539,7 @@ def modules_command(
     rough_start: float = 10.0,
 ) -> int:
     """``reflexjax analyse modules``: run, write CSV/PNG/JSON into ``out`` and print the table."""
-    raw, cfg = load_inputs(params, config)
+    raw, cfg, _ = load_run(params, config)
     dur = _check_duration(duration, 20.0)
     t0 = time.perf_counter()
     res = module_contributions(cfg, raw, dur, rough_height, rough_start)
@@ -591,20 +581,6 @@ class StimResult:
     fell: list[bool]  # per world (baseline first)
     dt: float
     wall_s: dict[str, float]
-
-
-def find_cycle(t: np.ndarray, contact: np.ndarray, after: float, min_swing: float = 0.1) -> tuple[float, float] | None:
-    """(t_hs, T): the first left heel strike at or after ``after`` s and the time to the next one, or None.
-
-    Heel strikes are rising edges of the contact flag after ≥ ``min_swing`` s airborne (``report.heel_strikes``).
-    """
-    from reflexjax.report import heel_strikes
-
-    hs = t[heel_strikes(t, contact, min_swing)]
-    hs = hs[hs >= after - 1e-9]
-    if len(hs) < 2:
-        return None
-    return float(hs[0]), float(hs[1] - hs[0])
 
 
 def _observed_span(rec: dict[str, np.ndarray], mask: np.ndarray) -> dict[str, float]:
@@ -660,7 +636,7 @@ def stim_test(
         found = find_cycle(t[alive], rec0["contact"][0, alive, 0], 0.5 * duration, ro.cfg.min_swing)
         observed = _observed_span(rec0, alive & (t >= min(2.0, 0.5 * duration)))
         if found is not None:
-            (t_hs, period), source = found, "detected"
+            t_hs, period, source = found.t0, found.duration, "detected"
         else:
             t_hs, period = fallback_cycle or (0.5 * duration, 1.2)
             source = "fallback"
@@ -870,7 +846,7 @@ def stim_command(
     cycle: Sequence[float] | None = None,
 ) -> int:
     """``reflexjax stim``: run, write CSV/PNG/JSON into ``out`` and print the table."""
-    raw, cfg = load_inputs(params, config)
+    raw, cfg, _ = load_run(params, config)
     t0 = time.perf_counter()
     res = stim_test(
         cfg,

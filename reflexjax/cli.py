@@ -73,8 +73,9 @@ def _cmd_params(a: argparse.Namespace) -> int:
         raw = prm.default_raw() if a.file is None else prm.load_json(a.file)
         print(prm.format_table(raw, as_json=a.json))
         return 0
-    cfg = _cfg_for_params(None, a.file)  # the file, then its meta.config as `evaluate` reads them
-    raw = prm.load_for(a.file, cfg.schedule.active)
+    from reflexjax.evaluate import load_run
+
+    raw, cfg, _ = load_run(a.file)  # the file, then its meta.config as `evaluate` reads them
     what = (
         f"a schedule of {len(raw)} sets"
         if cfg.schedule.active
@@ -88,17 +89,6 @@ def _load_cfg(path: str | None):
     from reflexjax.config import Config, load_config
 
     return Config() if path is None else load_config(path)
-
-
-def _cfg_for_params(config: str | None, params: str):
-    """``--config`` if given, else the config recorded in the parameter file, else the default."""
-    from reflexjax import params as prm
-    from reflexjax.config import Config, config_from_params_meta
-
-    prm.read_document(params)  # unreadable, invalid or duplicate-key JSON: one line before anything else
-    if config is not None:
-        return _load_cfg(config)
-    return config_from_params_meta(params) or Config()
 
 
 def _distributed(a: argparse.Namespace) -> None:
@@ -213,12 +203,10 @@ def _cmd_sweep(a: argparse.Namespace) -> int:
 
 
 def _cmd_evaluate(a: argparse.Namespace) -> int:
-    from reflexjax import params as prm
-    from reflexjax.optimize import build_rollout, evaluate_raw, evaluation_summary
+    from reflexjax.evaluate import build_rollout, evaluate_raw, evaluation_summary, load_run
 
     _check_duration(a.duration)
-    cfg = _cfg_for_params(a.config, a.params)
-    raw = prm.load_for(a.params, cfg.schedule.active)
+    raw, cfg, _ = load_run(a.params, a.config)
     ro = build_rollout(cfg, duration=a.duration)
     s = evaluate_raw(ro, raw)
     res = evaluation_summary(s, cfg.evaluation)

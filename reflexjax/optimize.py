@@ -10,7 +10,6 @@ from __future__ import annotations
 
 import dataclasses
 import json
-import math
 import os
 import re
 import shutil
@@ -31,11 +30,11 @@ from evosax.algorithms import CMA_ES, Open_ES, Sep_CMA_ES
 from reflexjax import params as prm
 from reflexjax import runfolder as rf
 from reflexjax import scenario as scn_mod
-from reflexjax.body import load_body
-from reflexjax.config import Config, EvalCfg, init_params_path, schedule_paths
+from reflexjax.config import Config, init_params_path, schedule_paths
 from reflexjax.cost import C0, cost_for
 from reflexjax.errors import UserError
-from reflexjax.rollout import Rollout, RolloutConfig, Summary
+from reflexjax.evaluate import build_rollout, device_name, evaluate_raw, evaluation_summary, nan_safe
+from reflexjax.rollout import Rollout, Summary
 
 LOG_NAME = "log.jsonl"
 CKPT_DIR = "checkpoints"
@@ -50,47 +49,6 @@ _HOST_KEYS = {
     "best_params": list,
     "wall_s": (int, float),
 }
-
-
-def rollout_config(cfg: Config) -> RolloutConfig:
-    e = cfg.evaluation
-    return RolloutConfig(
-        duration=e.duration,
-        muscle_substeps=cfg.body.muscle_substeps,
-        muscle_unroll=cfg.body.muscle_unroll,
-        chunk=e.chunk,
-        m4_wiring=cfg.controller.m4_wiring,
-        metabolic=e.metabolic,
-        fall_height=e.fall_height,
-        switch_time=cfg.schedule.switch_time,
-    )
-
-
-def build_rollout(
-    cfg: Config,
-    duration: float | None = None,
-    n_tiles: int | None = None,
-    n_obstacles: int | None = None,
-    tile_contact: str | None = None,
-) -> Rollout:
-    """The body and rollout of a config (``duration`` overrides the evaluation length; ``n_tiles`` > 1,
-    ``n_obstacles`` and ``tile_contact`` force terrain tiles / obstacle boxes / the tiles' contact mode,
-    as a sweep that mixes terrains needs)."""
-    if n_tiles is None:
-        n_tiles = cfg.terrain.n_tiles() if cfg.terrain.uses_tiles else 1
-    if n_obstacles is None:
-        n_obstacles = len(cfg.terrain.obstacle_x) if cfg.terrain.kind == "obstacles" else 0
-    body = load_body(
-        cfg.body.variant,
-        cfg.body.settings(),
-        tiles=n_tiles > 1,
-        n_obstacles=n_obstacles,
-        tile_contact=tile_contact or cfg.terrain.contact,
-    )
-    rc = rollout_config(cfg)
-    if duration is not None:
-        rc = dataclasses.replace(rc, duration=duration)
-    return Rollout(body, rc, cfg.initial, terrain=cfg.terrain, n_tiles=n_tiles)
 
 
 def initial_raw(cfg: Config) -> np.ndarray:
@@ -1013,66 +971,6 @@ def _gb(n: float) -> str:
     return f"{n / 2**30:.3g} GiB" if n < 2**50 else f"{n / 2**40:.3g} TiB"
 
 
-def device_name() -> str:
-    d = jax.devices()[0]
-    return f"{d.platform}:{getattr(d, 'device_kind', '')}".rstrip(":")
-
-
-def evaluate_raw(rollout: Rollout, raw: np.ndarray | jax.Array, fn=None) -> Summary:
-    """Evaluate one parameter set (82,) or (2, 82) in one world; returns an unbatched Summary."""
-    fn = fn or rollout.make_batch_fn()
-    s = fn(jnp.asarray(raw, jnp.float32)[None])
-    return jax.tree.map(lambda a: np.asarray(a)[0], s)
-
-
-def summary_dict(
-    s: Summary,
-    v_tgt: float,
-    cost_kind: str = "eqn1",
-    yaw_weight: float = 0.0,
-    heading_tgt: float = 0.0,
-    min_distance: float = 0.0,
-) -> dict[str, Any]:
-    """The JSON record of one evaluation (``reflexjax evaluate --json``)."""
-    cost = float(cost_for(cost_kind, jax.tree.map(jnp.asarray, s), v_tgt, yaw_weight, heading_tgt, min_distance))
-    yaw_rate = float(np.asarray(s.yaw_rate))
-    speed = float(np.asarray(s.speed))
-
-    f = lambda x: nan_safe(float(np.asarray(x)))
-
-    return {
-        "fell": bool(s.fell),
-        "diverged": bool(s.diverged),
-        "fall_time_s": f(s.fall_time) if bool(s.fell) else None,
-        "distance_m": f(s.distance),
-        "duration_s": f(s.duration),
-        "steady": bool(s.steady),
-        "steps": int(s.steps),
-        "speed_mps": f(s.speed),
-        "v_avg_mps": [f(v) for v in np.asarray(s.v_avg)],
-        "cost_of_transport": f(s.cost_of_transport),
-        "cot_total": f(s.cot_total),
-        "energy_J": f(s.energy),
-        "d_steady_m": f(s.d_steady),
-        "cost": cost,
-        "cost_branch": _branch_name(cost),
-        "v_tgt": v_tgt,
-        "yaw_rate_rad_s": f(yaw_rate),
-        "heading_change_deg": f(np.degrees(np.asarray(s.heading_change))),
-        "walking_direction_deg": f(np.degrees(np.asarray(s.walk_direction))) if bool(s.steady) else None,
-        "turn_radius_m": (nan_safe(speed / abs(yaw_rate)) if bool(s.steady) and abs(yaw_rate) > 1e-3 else None),
-    }
-
-
-def evaluation_summary(s: Summary, e: EvalCfg) -> dict[str, Any]:
-    """``summary_dict`` scored with the config's ``[evaluation]`` (cost kind, yaw weight, heading, min_distance)."""
-    return summary_dict(s, e.v_tgt, e.cost, e.yaw_weight, e.heading_tgt, e.min_distance)
-
-
-def _branch_name(cost: float) -> str:
-    return "steady" if cost < C0 else ("not_steady" if cost < 2 * C0 - 1e4 else "fell")
-
-
 class _Progress:
     """A rich progress bar on a terminal, plain log lines otherwise."""
 
@@ -1114,8 +1012,3 @@ class _Progress:
     def close(self) -> None:
         if self.tty:
             self.p.stop()
-
-
-def nan_safe(x: float | None) -> float | None:
-    """``x``, or None where it is missing or not finite (JSON has no NaN)."""
-    return None if (x is None or not math.isfinite(x)) else x

@@ -242,12 +242,12 @@ def render_command(params: str, out: str, config: str | None, duration: float | 
     """``reflexjax render PARAMS --out OUT``: simulate ``duration`` s and write the video.
 
     ``params`` is a parameter file or a run directory, with the config chosen as in
-    :func:`reflexjax.report.load_source`. ``out`` ending in ``.mp4`` is the file, otherwise a folder
+    :func:`reflexjax.evaluate.load_run`. ``out`` ending in ``.mp4`` is the file, otherwise a folder
     that receives ``walk.mp4``.
     """
-    from reflexjax.report import load_source, run_trace
+    from reflexjax.evaluate import load_run, run_trace
 
-    raw, cfg, _ = load_source(params, config)
+    raw, cfg, _ = load_run(params, config)
     res = run_trace(cfg, raw, duration)
     path = Path(out) if str(out).lower().endswith(".mp4") else Path(out) / "walk.mp4"
     info = render_trace(res.rollout.body, res.trace, path)

@@ -8,29 +8,29 @@ and averaged over the complete cycles after the start-up transient (first 2 s). 
 
 from __future__ import annotations
 
-import contextlib
 import dataclasses
-import functools
 import json
 import math
 import sys
 import time
-from collections.abc import Callable, Iterator, Mapping, Sequence
+from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from reflexjax.errors import UserError, output_folder
+from reflexjax.errors import UserError
+from reflexjax.evaluate import TraceRun, device_name, evaluate_raw, evaluation_summary, load_run, run_trace
+from reflexjax.gait import MIN_SWING, Cycle, gait_cycles, heel_strikes
+from reflexjax.progress import Status
+from reflexjax.runfolder import ensure_dir
 
 if TYPE_CHECKING:
     from reflexjax.config import EvalCfg
 
-SAMPLE_DT = 0.005  # s between trace rows (rounded to whole control steps)
 N_POINTS = 101  # 0, 1, …, 100 % of the cycle
 PCT = np.linspace(0.0, 100.0, N_POINTS)
 T_FROM = 2.0  # s of start-up transient left out of the averages
-MIN_SWING = 0.1  # s airborne before a new contact counts as a heel strike (as the rollout's metrics)
 MUSCLES = ("HAB", "HAD", "HFL", "GLU", "HAM", "RF", "VAS", "BFSH", "GAS", "SOL", "TA")
 LEG_NAMES = ("left", "right")
 
@@ -87,46 +87,6 @@ def _membership() -> dict[str, tuple[int, ...]]:
 
 
 # --- gait cycles --------------------------------------------------------------------------------------------
-
-
-@dataclasses.dataclass(frozen=True)
-class Cycle:
-    """One gait cycle: from the heel strike at row ``i0`` (time ``t0``) to the next one at ``i1``."""
-
-    i0: int
-    i1: int
-    t0: float
-    t1: float
-
-    @property
-    def duration(self) -> float:
-        return self.t1 - self.t0
-
-
-def heel_strikes(t: np.ndarray, contact: np.ndarray, min_swing: float = MIN_SWING) -> np.ndarray:
-    """Row indices of heel strikes: rising edges of ``contact`` after at least ``min_swing`` s airborne.
-
-    A leg must be seen lifting off first: a leg airborne in the first row gets its first heel strike
-    only after its next lift-off (the initial touch-down from the initial condition is no cycle start).
-    """
-    t = np.asarray(t, float)
-    c = np.asarray(contact) > 0.5
-    out: list[int] = []
-    lift: float | None = None  # time the foot left the ground
-    for i in range(1, len(c)):
-        if c[i - 1] and not c[i]:
-            lift = t[i]
-        elif c[i] and not c[i - 1] and lift is not None and t[i] - lift >= min_swing - 1e-9:
-            out.append(i)
-            lift = None
-    return np.asarray(out, dtype=int)
-
-
-def gait_cycles(trace: Any, leg: int = 0, min_swing: float = MIN_SWING) -> list[Cycle]:
-    """Complete gait cycles of ``leg`` (0 = left) between consecutive heel strikes of a trace."""
-    t = np.asarray(trace.t, float)
-    hs = heel_strikes(t, np.asarray(trace.contact)[:, leg], min_swing)
-    return [Cycle(int(a), int(b), float(t[a]), float(t[b])) for a, b in zip(hs[:-1], hs[1:], strict=True)]
 
 
 @dataclasses.dataclass
@@ -274,99 +234,6 @@ def reference_r(avg: CycleAverage) -> dict[str, float]:
 
 
 # --- tracing ------------------------------------------------------------------------------------------------
-
-
-@dataclasses.dataclass
-class TraceRun:
-    """One traced rollout: the rollout object, its summary and the record (NumPy arrays)."""
-
-    rollout: Any  # reflexjax.rollout.Rollout
-    summary: Any  # reflexjax.rollout.Summary of NumPy scalars
-    trace: Any  # reflexjax.rollout.Trace of NumPy arrays, cut at the fall
-    every: int
-    compile_s: float
-    run_s: float
-    n_sets: int = 1  # parameter sets of a [schedule] run (before, transition sets, after)
-
-
-def rollout_key(cfg: Any, duration: float) -> Any:
-    """``cfg`` with every field that cannot change the rollout reset: the run name and seed, the
-    optimiser, the file it came from, the target speed, the initial parameters and the duration (replaced
-    by ``duration``). Configs with equal keys share one compiled rollout."""
-    from reflexjax.config import OptCfg, RunCfg
-
-    return dataclasses.replace(
-        cfg,
-        run=RunCfg(),
-        optimizer=OptCfg(),
-        source="",
-        controller=dataclasses.replace(cfg.controller, init_params="default"),
-        evaluation=dataclasses.replace(cfg.evaluation, duration=float(duration), v_tgt=0.0),
-    )
-
-
-def cached_rollout(cfg: Any, duration: float) -> Any:
-    """``build_rollout(cfg, duration)``, built once per process for each :func:`rollout_key`."""
-    return _build_rollout(rollout_key(cfg, duration), float(duration))
-
-
-@functools.lru_cache(maxsize=4)
-def _build_rollout(cfg: Any, duration: float) -> Any:
-    from reflexjax.optimize import build_rollout
-
-    return build_rollout(cfg, duration)
-
-
-@functools.lru_cache(maxsize=8)
-def compiled_trace_fn(rollout: Any, every: int, shape: tuple[int, ...]) -> Callable:
-    """The rollout's trace function compiled ahead of time for raw parameters of ``shape``."""
-    import jax
-    import jax.numpy as jnp
-
-    fn = rollout.make_trace_fn(every)
-    return fn.lower(jax.ShapeDtypeStruct(shape, jnp.float32)).compile()
-
-
-def record_every(dt: float) -> int:
-    """Control steps between trace rows for ~:data:`SAMPLE_DT` sampling."""
-    return max(1, int(round(SAMPLE_DT / dt)))
-
-
-def check_duration(duration: float | None, default: float) -> float:
-    """``duration`` (or ``default`` when None) after checking it is a sane simulated time."""
-    d = default if duration is None else float(duration)
-    if not (math.isfinite(d) and 0 < d <= 3600):
-        raise UserError(f"--duration must be in (0, 3600] s, got {duration}")
-    return d
-
-
-def run_trace(cfg: Any, raw: np.ndarray, duration: float | None = None, status: Status | None = None) -> TraceRun:
-    """Simulate ``raw`` under ``cfg`` for ``duration`` s (default: the config's) and record a trace."""
-    import jax
-    import jax.numpy as jnp
-
-    status = status or Status()
-    dur = check_duration(duration, cfg.evaluation.duration)
-    with status.stage(f"building the {cfg.body.variant} body and rollout"):
-        ro = cached_rollout(cfg, dur)
-    every = record_every(ro.dt)
-    if ro.n_steps // every < 2:
-        raise UserError(f"--duration {dur:g} s is too short for a trace (need >= {2 * every * ro.dt:g} s)")
-    x = jnp.asarray(raw, jnp.float32)
-    t0 = time.perf_counter()
-    with status.stage(f"compiling the {dur:g} s rollout (one XLA program)"):
-        fn = compiled_trace_fn(ro, every, tuple(x.shape))
-    t1 = time.perf_counter()
-    with status.stage(f"simulating {dur:g} s ({ro.n_steps} steps of {ro.dt * 1e3:g} ms)"):
-        summ, tr = jax.block_until_ready(fn(x))
-    t2 = time.perf_counter()
-    summ = jax.tree.map(np.asarray, summ)
-    tr = jax.tree.map(np.asarray, tr)
-    alive = np.asarray(tr.t) <= float(summ.duration) + 0.5 * ro.dt
-    alive[0] = True
-    tr = jax.tree.map(lambda a: a[alive], tr)
-    n_sets = int(x.shape[0]) if ro.switch_steps else 1
-    return TraceRun(rollout=ro, summary=summ, trace=tr, every=every, compile_s=t1 - t0, run_s=t2 - t1, n_sets=n_sets)
 
 
 def transition_steps(
@@ -601,8 +468,6 @@ def write_report(
     ``evaluation`` is the config's ``[evaluation]`` table: the summary's cost is scored with its cost kind,
     target speed and ``min_distance``, as ``reflexjax evaluate`` scores it.
     """
-    from reflexjax.optimize import evaluation_summary
-
     out = _make_dir(out)
     tr = run.trace
     mass = float(run.rollout.mass)
@@ -629,7 +494,7 @@ def write_report(
     return Report(out=out, files=files, average=avg, r=r, evaluation=ev)
 
 
-_make_dir = output_folder  # (errors.output_folder)
+_make_dir = ensure_dir  # the output folder, checked writable (one-line UserError)
 
 
 def _write_csv(path: Path, avg: CycleAverage) -> None:
@@ -724,66 +589,9 @@ def _write_markdown(
 # --- loading a source ---------------------------------------------------------------------------------------
 
 
-def _config_from_data(data: Any, source: str) -> Any:
-    """A config recorded as plain data by an optimisation run; its init_params is irrelevant here
-    (the parameters come from the run), so a relative init_params path cannot fail validation."""
-    from reflexjax.config import from_recorded
-
-    if not isinstance(data, dict):
-        raise UserError(f"{source}: expected an object of config sections")
-    return from_recorded(data, source)
-
-
-def _config_from_json(path: Path) -> Any:
-    """The config a run directory recorded in ``config.json``."""
-    try:
-        data = json.loads(path.read_text())
-    except (OSError, json.JSONDecodeError) as err:
-        raise UserError(f"{path}: cannot read the run's config ({err})") from None
-    return _config_from_data(data, str(path))
-
-
-def _config_from_meta(params: Path) -> Any | None:
-    """The config ``optimize`` recorded in a parameter file's ``meta.config``, if any."""
-    try:
-        meta = json.loads(params.read_text()).get("meta", {})
-    except (OSError, ValueError, AttributeError):
-        return None
-    data = meta.get("config") if isinstance(meta, dict) else None
-    return _config_from_data(data, f"{params} (meta.config)") if isinstance(data, dict) else None
-
-
-def load_source(source: str | Path, config: str | None) -> tuple[np.ndarray, Any, Path]:
-    """Parameters, config and parameter-file path of a run directory or a parameter JSON file.
-
-    A run directory holds ``best_params.json`` and maybe ``config.json``. The config is ``config`` (a
-    TOML file) if given, else the run's ``config.json``, else the parameter file's ``meta.config``
-    (written by ``reflexjax optimize``), else the default ``Config()``.
-    """
-    from reflexjax import params as prm
-    from reflexjax.config import Config, load_config
-
-    p = Path(source)
-    if p.is_dir():
-        params = p / "best_params.json"
-        if not params.is_file():
-            raise UserError(f"{p}: run directory without best_params.json")
-    elif p.is_file():
-        params = p
-    else:
-        raise UserError(f"{p}: no such run directory or parameter file")
-    if config is not None:
-        cfg = load_config(config)
-    elif p.is_dir() and (p / "config.json").is_file():
-        cfg = _config_from_json(p / "config.json")
-    else:
-        cfg = _config_from_meta(params) or Config()
-    return prm.load_for(params, cfg.schedule.active), cfg, params
-
-
 def report_command(source: str, out: str, config: str | None, duration: float | None) -> int:
     """``reflexjax report SOURCE --out DIR``: one traced rollout → figures, summary.md, cycle.csv."""
-    raw, cfg, params = load_source(source, config)
+    raw, cfg, params = load_run(source, config)
     run = run_trace(cfg, raw, duration)
     rep = write_report(
         out, run, cfg.evaluation, meta={"params": params, "config": cfg.source, "duration_s": run.rollout.cfg.duration}
@@ -810,36 +618,6 @@ def short_name(key: str) -> str:
 # --- progress -----------------------------------------------------------------------------------------------
 
 
-class Status:
-    """A spinner with elapsed time per stage on a terminal (stderr), plain lines otherwise."""
-
-    def __init__(self, enabled: bool | None = None, quiet: bool = False):
-        self.tty = sys.stderr.isatty() if enabled is None else enabled
-        self.quiet = quiet
-
-    @contextlib.contextmanager
-    def stage(self, text: str) -> Iterator[None]:
-        t0 = time.perf_counter()
-        if self.quiet:
-            yield
-            return
-        if self.tty:
-            from rich.console import Console
-            from rich.progress import Progress, SpinnerColumn, TextColumn, TimeElapsedColumn
-
-            con = Console(stderr=True)
-            with Progress(
-                SpinnerColumn(), TextColumn("{task.description}"), TimeElapsedColumn(), console=con, transient=True
-            ) as prog:
-                prog.add_task(text, total=None)
-                yield
-            con.print(f"[green]✓[/] {text} [dim]({time.perf_counter() - t0:.1f} s)[/]")
-        else:
-            print(f"{text} ...", file=sys.stderr, flush=True)
-            yield
-            print(f"  done in {time.perf_counter() - t0:.1f} s", file=sys.stderr, flush=True)
-
-
 # --- demo ---------------------------------------------------------------------------------------------------
 
 
@@ -862,7 +640,7 @@ def demo_params() -> tuple[np.ndarray, Any, str, bool]:
     root = repo_root()
     gait = root / SHIPPED_GAIT
     if gait.is_file():
-        raw, cfg, _ = load_source(gait.parent, None)
+        raw, cfg, _ = load_run(gait.parent)
         if cfg.source == Config().source and (root / SHIPPED_CONFIG).is_file():  # the run recorded none
             cfg = load_config(root / SHIPPED_CONFIG)
         return raw, cfg, str(gait), True
@@ -871,7 +649,6 @@ def demo_params() -> tuple[np.ndarray, Any, str, bool]:
 
 def demo_command(out: str, duration: float) -> int:
     """``reflexjax demo``: evaluate the shipped gait, write summary.json, the report and a video."""
-    from reflexjax.optimize import device_name, evaluate_raw, evaluation_summary
     from reflexjax.render import RenderUnavailable, render_trace
 
     out_dir = _make_dir(out)

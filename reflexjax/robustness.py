@@ -31,8 +31,10 @@ import numpy as np
 from reflexjax import params as prm
 from reflexjax import scenario as sc
 from reflexjax import terrain as tr
-from reflexjax.errors import UserError, output_folder
+from reflexjax.errors import UserError
+from reflexjax.evaluate import build_rollout, device_name, load_run
 from reflexjax.rollout import N_RING
+from reflexjax.runfolder import ensure_dir
 
 # --- the paper's numbers (spec §8, Table 1) ------------------------------------------------------------------
 
@@ -110,28 +112,9 @@ def parse_directions(text: str) -> list[str]:
     return out
 
 
-def load_gait(params: str, config: str | None = None) -> tuple[np.ndarray, Any]:
-    """Parameters and config as ``reflexjax evaluate`` takes them: ``--config`` if given, else the config
-    recorded in the parameter file's meta, else the default ``Config()``."""
-    from reflexjax.config import Config, config_from_params_meta, load_config
-
-    raw = prm.load_json(params)
-    if config is not None:
-        cfg = load_config(config)
-    else:
-        cfg = config_from_params_meta(params) or Config()
-    return raw, cfg
-
-
 def _batch_raw(raw: np.ndarray, n: int) -> jax.Array:
     r = jnp.asarray(raw, jnp.float32)
     return jnp.broadcast_to(r, (n, *r.shape))
-
-
-def _device() -> str:
-    from reflexjax.optimize import device_name
-
-    return device_name()
 
 
 class _Timed:
@@ -160,13 +143,13 @@ class _Timed:
         if verbose:
             print(
                 f"[{self.label}] one batched call: {n} worlds × {self.sim_s:.2f} s simulated, "
-                f"compile {rec['compile_s']:.1f} s, run {rec['run_s']:.1f} s ({_device()})",
+                f"compile {rec['compile_s']:.1f} s, run {rec['run_s']:.1f} s ({device_name()})",
                 flush=True,
             )
         return out
 
 
-_make_out = output_folder  # (errors.output_folder)
+_make_out = ensure_dir  # the output folder, checked writable (one-line UserError)
 
 
 def _fmt(v: float | None, spec: str = ".0f") -> str:
@@ -240,8 +223,6 @@ def run_terrain(
 ) -> TerrainResult:
     """Run every trial of every height in one batched call (spec §8, Table 1A). ``contact`` is the
     tiles' contact mode (terrain.CONTACTS; default the config's ``[terrain] contact``)."""
-    from reflexjax.optimize import build_rollout
-
     heights = np.asarray(list(heights_cm), float)
     if heights.size == 0 or np.any(~np.isfinite(heights)) or np.any(heights < 0) or np.any(heights > 30.0):
         raise UserError(f"heights must be finite and in [0, 30] cm, got {list(heights_cm)}")
@@ -366,7 +347,7 @@ def write_terrain(res: TerrainResult, out: str | Path, meta: dict[str, Any] | No
         "x_cross_m": res.x_cross,
         "duration_s": res.duration,
         "calls": res.calls,
-        "device": _device(),
+        "device": device_name(),
         **(meta or {}),
     }
     f_js.write_text(json.dumps(info, indent=2))
@@ -427,7 +408,7 @@ def terrain_command(a: argparse.Namespace) -> int:
         raise UserError(f"--trials must be at least 1, got {a.trials}")
     if a.duration is not None and not a.duration > 0:
         raise UserError(f"--duration must be positive, got {a.duration}")
-    raw, cfg = load_gait(a.params, a.config)
+    raw, cfg, _ = load_run(a.params, a.config)
     t0 = time.perf_counter()
     contact = a.contact or cfg.terrain.contact
     res = run_terrain(raw, cfg, heights, a.trials, a.duration, a.seed, contact=contact)
@@ -452,7 +433,7 @@ def terrain_command(a: argparse.Namespace) -> int:
 
 
 @dataclasses.dataclass(frozen=True)
-class Cycle:
+class BaselineCycle:
     """The gait cycle the push onsets refer to (from the unpushed baseline)."""
 
     t_hs: float  # s, the left heel strike that opens the cycle
@@ -523,7 +504,7 @@ def _continue_fn(ro: Any, n_steps: int) -> Any:
     return jax.jit(run)
 
 
-def find_cycle(ro: Any, raw: np.ndarray, settle: float, verbose: bool = True) -> tuple[Cycle, Any]:
+def baseline_cycle(ro: Any, raw: np.ndarray, settle: float, verbose: bool = True) -> tuple[BaselineCycle, Any]:
     """Walk the unpushed gait on flat ground to the first left heel strike at t ≥ ``settle`` and the next one.
 
     Returns the cycle and the world's exact state at that heel strike (the pushed worlds start from it).
@@ -547,7 +528,7 @@ def find_cycle(ro: Any, raw: np.ndarray, settle: float, verbose: bool = True) ->
             "use a walking gait or a smaller --settle"
         )
     d = np.asarray(x2) - np.asarray(x1)
-    return Cycle(t_hs=k1 * dt, period=(k2 - k1) * dt, heading=float(math.atan2(d[1], d[0]))), saved
+    return BaselineCycle(t_hs=k1 * dt, period=(k2 - k1) * dt, heading=float(math.atan2(d[1], d[0]))), saved
 
 
 def direction_vector(direction: str, heading: float) -> np.ndarray:
@@ -561,7 +542,7 @@ class PushExperiment:
     """Pushed worlds on flat ground: cells = onsets × directions, evaluated in one batched call per round.
 
     All worlds of a round start from the baseline's exact state at the cycle's left heel strike (see
-    :func:`find_cycle`); world 0 of every call is an unpushed control. ``t_hs`` / ``period`` (s) override the
+    :func:`baseline_cycle`); world 0 of every call is an unpushed control. ``t_hs`` / ``period`` (s) override the
     cycle (then no baseline runs, the worlds start from the initial condition at t = 0 and the heading is
     ``heading``, default 0 = +x). A cell survives if it does not fall before its onset + ``post`` s.
     """
@@ -579,7 +560,6 @@ class PushExperiment:
         heading: float = 0.0,
         verbose: bool = True,
     ):
-        from reflexjax.optimize import build_rollout
         from reflexjax.rollout import Rollout
 
         if not post > PUSH_WINDOW:
@@ -599,12 +579,12 @@ class PushExperiment:
         self.post = float(post)
         base = build_rollout(self.cfg, duration=settle + 4.0)
         if t_hs is None or period is None:
-            self.cycle, self.state0 = find_cycle(base, raw, settle, verbose)
+            self.cycle, self.state0 = baseline_cycle(base, raw, settle, verbose)
             self.k0 = int(round(self.cycle.t_hs / base.dt))
         else:
             if not (t_hs >= 0 and period > 0):
                 raise UserError(f"push: t_hs must be >= 0 and period > 0, got {t_hs}, {period}")
-            self.cycle = Cycle(float(t_hs), float(period), float(heading))
+            self.cycle = BaselineCycle(float(t_hs), float(period), float(heading))
             self.state0 = jax.jit(base.init)(jnp.asarray(raw, jnp.float32))
             self.k0 = 0
         c = self.cycle
@@ -668,7 +648,7 @@ class PushResult:
 
     cells: list[tuple[float, str]]
     t_on: np.ndarray  # (C,) s
-    cycle: Cycle
+    cycle: BaselineCycle
     survived_ns: np.ndarray  # (C,) largest impulse survived among those tried (0 if none)
     failed_ns: np.ndarray  # (C,) smallest impulse that made it fall (max_impulse if none: censored)
     censored: np.ndarray  # (C,) bool: never fell up to max_impulse
@@ -748,7 +728,7 @@ def write_push(res: PushResult, out: str | Path, meta: dict[str, Any] | None = N
         "max_impulse_Ns": res.max_impulse,
         "control_falls_s": res.control_falls,
         "calls": res.calls,
-        "device": _device(),
+        "device": device_name(),
         **(meta or {}),
     }
     f_js.write_text(json.dumps(info, indent=2))
@@ -814,7 +794,7 @@ def push_command(a: argparse.Namespace) -> int:
         raise UserError(f"--iters must be at least 1, got {a.iters}")
     if not a.max_impulse > 0 or not math.isfinite(a.max_impulse):
         raise UserError(f"--max-impulse must be positive, got {a.max_impulse}")
-    raw, cfg = load_gait(a.params, a.config)
+    raw, cfg, _ = load_run(a.params, a.config)
     t0 = time.perf_counter()
     exp = PushExperiment(raw, cfg, onsets, dirs, post=a.post, settle=a.settle)
     res = bisect_pushes(exp, a.iters, a.max_impulse)

@@ -38,15 +38,8 @@ import numpy as np
 from reflexjax import config as cfgmod
 from reflexjax import runfolder as rf
 from reflexjax.errors import UserError
-from reflexjax.optimize import (
-    Interrupted,
-    Optimizer,
-    StopRequest,
-    build_rollout,
-    check_memory,
-    device_name,
-    rollout_config,
-)
+from reflexjax.evaluate import build_rollout, device_name, rollout_config
+from reflexjax.optimize import Interrupted, Optimizer, StopRequest, check_memory
 
 RUN_KEYS = {"name", "config", "seed", "generations", "population"}
 SWEEP_KEYS = {"out", "generations"}

@@ -40,7 +40,7 @@ def smoke_cfg():
 @pytest.fixture(scope="session")
 def smoke_rollout(smoke_cfg):
     """The smoke config's rollout (1 s) with its batched function compiled once."""
-    from reflexjax.optimize import build_rollout
+    from reflexjax.evaluate import build_rollout
 
     ro = build_rollout(smoke_cfg)
     return ro, ro.make_batch_fn()

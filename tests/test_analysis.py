@@ -15,6 +15,8 @@ import pytest
 from reflexjax import analysis as an
 from reflexjax import spinal as sp
 from reflexjax.errors import UserError
+from reflexjax.evaluate import load_run
+from reflexjax.gait import find_cycle
 
 PNG_MAGIC = b"\x89PNG\r\n\x1a\n"
 DURATION = 1.0  # s simulated (modules); the stimulation batch runs to the end of its response window (0.6 s)
@@ -24,7 +26,7 @@ CYCLE = (0.4, 0.4)  # given (t_hs, T): 1 s holds no steady gait cycle
 @pytest.fixture(scope="module")
 def gait(root: Path):
     params = root / "experiments" / "results" / "walk_1p2" / "best_params.json"
-    raw, cfg = an.load_inputs(params, None)
+    raw, cfg, _ = load_run(params)
     assert cfg.body.timestep == pytest.approx(0.0025)  # the file's meta.config (cheapest step)
     return params, raw, cfg
 
@@ -104,9 +106,9 @@ def test_pulse_offsets_only_sensory_pathways():
 def test_find_cycle_synthetic():
     t = np.arange(0, 10, 0.01)
     contact = (np.mod(t, 1.25) < 0.75).astype(float)  # heel strikes every 1.25 s, 60 % stance
-    t_hs, period = an.find_cycle(t, contact, after=5.5)
-    assert t_hs == pytest.approx(6.25, abs=0.011) and period == pytest.approx(1.25, abs=0.011)
-    assert an.find_cycle(t, np.ones_like(t), after=0.0) is None  # no lift-off: no cycle (fallback used)
+    c = find_cycle(t, contact, after=5.5)
+    assert c.t0 == pytest.approx(6.25, abs=0.011) and c.duration == pytest.approx(1.25, abs=0.011)
+    assert find_cycle(t, np.ones_like(t), after=0.0) is None  # no lift-off: no cycle (fallback used)
 
 
 def _parser() -> argparse.ArgumentParser:

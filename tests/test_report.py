@@ -9,9 +9,10 @@ from types import SimpleNamespace
 import numpy as np
 import pytest
 
+from reflexjax import evaluate, gait, report
 from reflexjax import params as prm
-from reflexjax import report
 from reflexjax.errors import UserError
+from reflexjax.progress import Status
 from reflexjax.render import RenderUnavailable, render_trace
 
 DURATION = 1.0  # s simulated; the smoke config's evaluation length, so its compiled rollout is shared
@@ -21,7 +22,7 @@ PNG_MAGIC = b"\x89PNG\r\n\x1a\n"
 @pytest.fixture(scope="module")
 def traced(root: Path, smoke_cfg):
     """One traced 1 s rollout of the public vector (compiled once, reused by every command below)."""
-    run = report.run_trace(smoke_cfg, prm.default_raw(), DURATION, status=report.Status(quiet=True))
+    run = evaluate.run_trace(smoke_cfg, prm.default_raw(), DURATION, status=Status(quiet=True))
     return root / "experiments" / "smoke.toml", run
 
 
@@ -84,7 +85,7 @@ def test_gait_cycles_and_normalise_synthetic():
     contact = np.where(rows < 100, 1.0, (phase < 0.6).astype(float))
     contact[303] = 0.0  # a one-row bounce after a heel strike is no new cycle
     trace = SimpleNamespace(t=t, contact=np.stack([contact, 1.0 - contact], axis=1))
-    cycles = report.gait_cycles(trace, 0)
+    cycles = gait.gait_cycles(trace, 0)
     assert [round(c.t0, 3) for c in cycles] == [1.5, 2.5]
     wave = np.sin(2 * np.pi * phase)
     avg = report.normalise_cycle(t, {"x": wave, "contact": contact}, cycles, t_from=2.0)
@@ -107,19 +108,19 @@ def test_reference_curves():
     assert np.isnan(report.pearson(knee, np.zeros_like(knee)))
 
 
-def test_load_source(tmp_path: Path, smoke_cfg):
+def test_load_run(tmp_path: Path, smoke_cfg):
     with pytest.raises(UserError, match="no such run directory"):
-        report.load_source(tmp_path / "missing", None)
+        evaluate.load_run(tmp_path / "missing")
     with pytest.raises(UserError, match="best_params.json"):
-        report.load_source(tmp_path, None)
+        evaluate.load_run(tmp_path)
     recorded = smoke_cfg.to_dict()
     recorded["controller"]["init_params"] = "relative/seed.json"  # irrelevant for a report: ignored
     prm.save_json(tmp_path / "best_params.json", prm.default_raw(), meta={"config": recorded})
-    raw, cfg, path = report.load_source(tmp_path, None)
+    raw, cfg, path = evaluate.load_run(tmp_path)
     assert raw.shape == (82,) and path == tmp_path / "best_params.json"
     assert "meta.config" in cfg.source and cfg.optimizer.population == smoke_cfg.optimizer.population
     (tmp_path / "config.json").write_text(json.dumps(recorded))
-    assert report.load_source(tmp_path, None)[1].source == str(tmp_path / "config.json")
+    assert evaluate.load_run(tmp_path)[1].source == str(tmp_path / "config.json")
 
 
 def test_render_mp4(traced, tmp_path: Path):

@@ -11,13 +11,15 @@ import pytest
 
 from reflexjax import robustness as rb
 from reflexjax.errors import UserError
+from reflexjax.evaluate import load_run
 
 GAIT = "experiments/results/walk_1p2/best_params.json"
 
 
 @pytest.fixture(scope="module")
 def gait(root):
-    return rb.load_gait(str(root / GAIT))
+    raw, cfg, _ = load_run(root / GAIT)
+    return raw, cfg
 
 
 def _rows(path) -> list[dict[str, str]]:

@@ -143,7 +143,7 @@ def test_schedule_switches_at_heel_strikes(smoke_cfg, batch_result):
     rollout bit for bit.
     """
     from reflexjax.config import override
-    from reflexjax.optimize import build_rollout
+    from reflexjax.evaluate import build_rollout
 
     _, pop, _, s_clean = batch_result
     cfg = override(smoke_cfg, "schedule", switch_time=0.2, steps=1)

@@ -194,7 +194,7 @@ def terrain_rollout():
     """A 0.5 s rollout with terrain tiles and one obstacle box at 2.5 ms, its world function compiled once."""
     from reflexjax.config import Config
     from reflexjax.config import override as ov
-    from reflexjax.optimize import build_rollout
+    from reflexjax.evaluate import build_rollout
 
     cfg = ov(Config(), "body", timestep=0.0025)
     cfg = ov(cfg, "evaluation", duration=0.5)
