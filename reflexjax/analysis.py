@@ -32,6 +32,7 @@ from reflexjax import terrain as tr
 from reflexjax.errors import UserError
 from reflexjax.evaluate import cached_rollout, load_run
 from reflexjax.gait import find_cycle
+from reflexjax.rollout import Watch
 from reflexjax.runfolder import ensure_dir
 
 MUSCLES = sp.MUSCLES
@@ -94,11 +95,12 @@ def pulse_afferent(amplitude: float, ranges: dict[str, float] | None = None) -> 
 # --- recording rollouts ----------------------------------------------------------------------------------------
 
 
-def _record_row(kind: str, st: Any, rec: tuple) -> dict[str, jax.Array]:
-    sens, mout, out, _ = rec
+def _record_row(kind: str, st: Any, rec: Any) -> dict[str, jax.Array]:
+    """One row of a recorded step: ``st`` the state after it, ``rec`` its :class:`~reflexjax.rollout.StepRecord`."""
+    sens, mout = rec.sensors, rec.muscles
     row = {"alive": st.metrics.alive, "contact": sens.contact, "A": mout.A, "x": sens.trunk_com[0]}
     if kind == "modules":
-        row["contrib"] = out.contrib
+        row["contrib"] = rec.spinal.contrib
     elif kind == "baseline":  # the afferent sources, to compare the typical ranges with the gait's own spans
         row.update(
             lce=mout.lce_norm,
@@ -117,23 +119,19 @@ def _record_row(kind: str, st: Any, rec: tuple) -> dict[str, jax.Array]:
 def record_fn(rollout: Any, n_steps: int, kind: str) -> Callable:
     """Jitted ``(raw (N, 82|2×82), scn (N,)) -> dict of (N, n_steps, ...)`` arrays, one row per control step.
 
-    Worlds are ``vmap``-ed and time is a ``lax.scan``; ``kind`` picks the recorded signals: ``"modules"``
-    (module contributions), ``"baseline"`` (afferent sources too) or ``"stim"`` (activation and contact only).
-    Row n describes control step n (its sensors at t = n·dt, its activation at t = (n + 1)·dt).
+    ``kind`` picks the recorded signals: ``"modules"`` (module contributions), ``"baseline"`` (afferent
+    sources too) or ``"stim"`` (activation and contact only). Row n describes control step n (its sensors
+    at t = n·dt, its activation at t = (n + 1)·dt).
     """
     ro = rollout
+    init = jax.vmap(lambda raw, v0: ro.init(raw, ro.qpos0, ro.qvel0.at[0].add(v0)))
 
-    def world(raw: jax.Array, scn: scn_mod.Scenario) -> dict[str, jax.Array]:
-        ctrl = prm.to_control(raw)
-        st = ro.init(raw, ro.qpos0, ro.qvel0.at[0].add(scn.v0_offset))
+    def run(raw: jax.Array, scn: scn_mod.Scenario) -> dict[str, jax.Array]:
+        ctrl = jax.vmap(prm.to_control)(raw)
+        st = init(raw, scn.v0_offset)
+        return ro.run(st, ctrl, scn, n_steps, record=functools.partial(_record_row, kind)).rows
 
-        def body(s, _):
-            s2, rec = ro.step(s, ctrl, scn)
-            return s2, _record_row(kind, s2, rec)
-
-        return jax.lax.scan(body, st, None, length=n_steps)[1]
-
-    return jax.jit(jax.vmap(world))
+    return jax.jit(run)
 
 
 @functools.lru_cache(maxsize=8)
@@ -144,21 +142,19 @@ def branch_fn(rollout: Any, n_steps: int, save_at: tuple[int, ...]) -> Callable:
     ro = rollout
     marks = jnp.asarray(save_at, jnp.int32)
 
+    def keep(b: Any, _: Any, s2: Any) -> Any:
+        k = jnp.clip(jnp.searchsorted(marks, s2.t.astype(jnp.int32)), 0, len(save_at) - 1)
+        hit = marks[k] == s2.t
+        return jax.tree.map(lambda bb, x: bb.at[k].set(jnp.where(hit, x, bb[k])), b, s2)
+
     def world(raw: jax.Array) -> tuple[Any, dict[str, jax.Array]]:
         ctrl = prm.to_control(raw)
         st = ro.init(raw, ro.qpos0, ro.qvel0)
         buf = jax.tree.map(lambda a: jnp.broadcast_to(a, (len(save_at), *jnp.shape(a))), st)
-
-        def body(carry, _):
-            s, b = carry
-            s2, rec = ro.step(s, ctrl, ro.scenario())
-            k = jnp.clip(jnp.searchsorted(marks, s2.t.astype(jnp.int32)), 0, len(save_at) - 1)
-            hit = marks[k] == s2.t
-            b = jax.tree.map(lambda bb, x: bb.at[k].set(jnp.where(hit, x, bb[k])), b, s2)
-            return (s2, b), _record_row("stim", s2, rec)
-
-        (_, buf), rows = jax.lax.scan(body, (st, buf), None, length=n_steps)
-        return buf, rows
+        out = ro.run(
+            st, ctrl, ro.scenario(), n_steps, record=functools.partial(_record_row, "stim"), watch=Watch(buf, keep)
+        )
+        return out.watch, out.rows
 
     return jax.jit(world)
 
@@ -169,16 +165,11 @@ def record_from_fn(rollout: Any, n_steps: int, kind: str) -> Callable:
     scn (N,)) -> dict of (N, n_steps, ...)``; row n of world i describes its control step states.t[i] + n."""
     ro = rollout
 
-    def world(st: Any, raw: jax.Array, scn: scn_mod.Scenario) -> dict[str, jax.Array]:
-        ctrl = prm.to_control(raw)
+    def run(st: Any, raw: jax.Array, scn: scn_mod.Scenario) -> dict[str, jax.Array]:
+        ctrl = jax.vmap(prm.to_control)(raw)
+        return ro.run(st, ctrl, scn, n_steps, record=functools.partial(_record_row, kind)).rows
 
-        def body(s, _):
-            s2, rec = ro.step(s, ctrl, scn)
-            return s2, _record_row(kind, s2, rec)
-
-        return jax.lax.scan(body, st, None, length=n_steps)[1]
-
-    return jax.jit(jax.vmap(world))
+    return jax.jit(run)
 
 
 def run_worlds(

@@ -467,7 +467,7 @@ def _integrate(
     tsum0 = None if arms0 is None else jnp.zeros(arms0.shape[:-2] + arms0.shape[-1:], h.dtype)
     steps = jnp.arange(n_sub, dtype=h.dtype)
     carry0 = (state.A, state.lce, jnp.zeros_like(state.lce), tsum0)
-    (A, lce, comp, tsum), trace = jax.lax.scan(sub, carry0, steps, unroll=unroll)
+    (A, lce, comp, tsum), trace = jax.lax.scan(sub, carry0, steps, unroll=unroll)  # the explicit muscle sub-steps
     lce = _clip_lce(lce - comp)  # fold the residual back in (sub-ulp, so usually a no-op)
     lmtu_end, _ = geom(h * n_sub)
     torque = jnp.zeros(A.shape[:-1] + (4,), h.dtype) if tsum is None else tsum / n_sub

@@ -33,7 +33,7 @@ from reflexjax import scenario as sc
 from reflexjax import terrain as tr
 from reflexjax.errors import UserError
 from reflexjax.evaluate import build_rollout, device_name, load_run
-from reflexjax.rollout import N_RING
+from reflexjax.rollout import N_RING, Watch
 from reflexjax.runfolder import ensure_dir
 
 # --- the paper's numbers (spec §8, Table 1) ------------------------------------------------------------------
@@ -445,46 +445,35 @@ def _baseline_fn(ro: Any, settle_steps: int, max_steps: int) -> Any:
     """Jitted ``raw -> (state at the heel strike, k_hs, k_next, CoM xy at both, alive)`` for one unpushed world.
 
     Walks from the initial condition until the second left heel strike (a left touch-down of the rollout's
-    step counter, spec §7.1) at or after step ``settle_steps``, at most ``max_steps`` steps.
+    step counter, spec §7.1) at or after step ``settle_steps``, at most ``max_steps`` steps (whole chunks
+    of 0.25 s).
     """
     chunk = max(1, int(round(0.25 / ro.dt)))
     n_chunks = int(math.ceil(max_steps / chunk))
 
+    def seen(c, old, new):
+        saved, k1, k2, x1, x2 = c
+        m0, m1 = old.metrics, new.metrics
+        leg = m1.td_leg[jnp.mod(m1.n_td - 1, N_RING)]
+        left = (m1.n_td > m0.n_td) & (leg == 0) & (new.t >= settle_steps) & m1.alive
+        first, second = left & (k1 < 0), left & (k1 >= 0) & (k2 < 0)
+        saved = jax.tree.map(lambda a, b: jnp.where(first, a, b), new, saved)
+        return (
+            saved,
+            jnp.where(first, new.t, k1),
+            jnp.where(second, new.t, k2),
+            jnp.where(first, m1.xy, x1),
+            jnp.where(second, m1.xy, x2),
+        )
+
     def run(raw: jax.Array):
-        ctrl = prm.to_control(raw)
-        scn = ro.scenario()
         st = ro.init(raw)
         neg = jnp.array(-1, jnp.int32)
         z2 = jnp.zeros(2, st.metrics.xy.dtype)
-
-        def one(c, _):
-            st, saved, k1, k2, x1, x2 = c
-            new, _ = ro.step(st, ctrl, scn)
-            m0, m1 = st.metrics, new.metrics
-            leg = m1.td_leg[jnp.mod(m1.n_td - 1, N_RING)]
-            left = (m1.n_td > m0.n_td) & (leg == 0) & (new.t >= settle_steps) & m1.alive
-            first, second = left & (k1 < 0), left & (k1 >= 0) & (k2 < 0)
-            saved = jax.tree.map(lambda a, b: jnp.where(first, a, b), new, saved)
-            return (
-                new,
-                saved,
-                jnp.where(first, new.t, k1),
-                jnp.where(second, new.t, k2),
-                jnp.where(first, m1.xy, x1),
-                jnp.where(second, m1.xy, x2),
-            ), None
-
-        def body(cc):
-            c, k = cc
-            return jax.lax.scan(one, c, None, length=chunk)[0], k + 1
-
-        def cond(cc):
-            c, k = cc
-            return (k < n_chunks) & (c[3] < 0) & c[0].metrics.alive
-
-        c, _ = jax.lax.while_loop(cond, body, ((st, st, neg, neg, z2, z2), jnp.array(0, jnp.int32)))
-        st, saved, k1, k2, x1, x2 = c
-        return saved, k1, k2, x1, x2, st.metrics.alive, st.t
+        watch = Watch((st, neg, neg, z2, z2), seen, done=lambda c: c[2] >= 0)
+        out = ro.run(st, prm.to_control(raw), ro.scenario(), n_chunks * chunk, chunk=chunk, watch=watch)
+        saved, k1, k2, x1, x2 = out.watch
+        return saved, k1, k2, x1, x2, out.state.metrics.alive, out.state.t
 
     return jax.jit(run)
 
@@ -497,7 +486,7 @@ def _continue_fn(ro: Any, n_steps: int) -> Any:
         n = raw.shape[0]
         ctrls = jax.vmap(prm.to_control)(raw)
         st = jax.tree.map(lambda a: jnp.broadcast_to(a, (n, *jnp.shape(a))), st0)
-        st = ro.advance(st, ctrls, scn, n_steps)
+        st = ro.run(st, ctrls, scn, n_steps, chunk=ro.chunk_steps).state
         met = st.metrics.replace(steps=jnp.minimum(st.metrics.steps, ro.n_steps))
         return jax.vmap(ro.summarize)(met, st.t)
 

@@ -1,9 +1,10 @@
-"""Rollouts: one pure control/physics step, ``lax.scan`` over time, ``vmap`` over worlds (spec §4.8).
+"""Rollouts: one pure control/physics step, one world runner over time, ``vmap`` over worlds (spec §4.8).
 
-Per step (spec §4.8): sensors → delay lines → supraspinal → spinal → efferent delays → muscles →
-generalised forces → ``mjx.step`` → metrics. A world that falls (or whose state stops being finite)
-is frozen at its last good state and stops accumulating; the batched run proceeds in chunks and stops
-early once every world has fallen.
+Per step (:meth:`Rollout.step`, spec §4.8): sensors → supraspinal targets → afferent delay lines → swing-leg
+selection → spinal → efferent delays → muscles → generalised forces → physics → metrics. A world that
+falls (or whose state stops being finite) is frozen at its last good state and stops accumulating.
+:meth:`Rollout.run` is the only loop over time: it records rows, switches parameter schedules, carries a
+watch, and runs in chunks that stop early once every world has fallen.
 """
 
 from __future__ import annotations
@@ -11,6 +12,7 @@ from __future__ import annotations
 import dataclasses
 import math
 from collections.abc import Callable
+from typing import Any, NamedTuple
 
 import jax
 import jax.numpy as jnp
@@ -49,7 +51,7 @@ class RolloutConfig:
     muscle_substeps: int = 5  # explicit muscle sub-steps per control step (0.1 ms at 0.5 ms, docs/muscle.md)
     muscle_unroll: int = 1  # sub-steps per iteration of the muscle loop (= muscle_substeps: no inner loop)
     chunk: float = 1.0  # s per scan chunk between early-stop checks
-    m4_wiring: str = "sg_code"
+    m4_wiring: str = "sg_code"  # M4 rows 30 and 32 as in [SG]'s code (spec §10.1; spinal.spinal_step)
     metabolic: str = "umberger2003"
     fall_height: float = 0.8  # trunk CoM below this height above the ground = fall (m)
     min_swing: float = 0.1  # s a leg must be airborne before a new contact counts as a touch-down
@@ -145,37 +147,71 @@ class Trace:
     qpos: jax.Array
 
 
-# --- afferent channel layout --------------------------------------------------------------------------
+class StepRecord(NamedTuple):
+    """What one control step reports besides the new state (one world)."""
+
+    sensors: Sensors  # read at the start of the step
+    muscles: mus.MuscleOut  # the muscles over the step
+    spinal: sp.SpinalOut  # the spinal layer's output (net stimulation, module contributions)
+    stim: jax.Array  # (2, 11) stimulation delivered to the muscles (efferent-delayed)
+
+
+class Run(NamedTuple):
+    """The result of :meth:`Rollout.run`."""
+
+    state: RolloutState  # the state after the last step (per world)
+    rows: Any  # the ``record`` rows, leading axes (worlds,) n // every; None without ``record``
+    watch: Any  # the ``watch`` carry after the last step; None without ``watch``
+
+
+class Watch(NamedTuple):
+    """A carry that :meth:`Rollout.run` updates after every step, and may stop the run early."""
+
+    init: Any  # the carry before the first step
+    update: Callable[[Any, RolloutState, RolloutState], Any]  # (carry, state before, state after) -> carry
+    done: Callable[[Any], jax.Array] | None = None  # carry -> bool: stop at the end of the chunk once true
+
+
+# --- afferent channels ----------------------------------------------------------------------------------
+
+#: The afferent delay line's channels (spec §3), each a named signal: (name, size, delay, initial value);
+#: the delay is a muscle's level delay ("muscle"), the trunk's or the targets' t_ss + t_s, or t_ss, t_m, t_s.
+#: Delays: muscle signals by their muscle's level (hip t_s, knee t_m, ankle t_l); the stance flag t_m; the
+#: leg load t_s; the trunk signals and the body-frame targets fed to the spinal modules t_ss + t_s; the
+#: selector's targets t_ss and its leg angles t_m (docs/ARCHITECTURE.md, "Delays": a known deviation from
+#: spec §5.2, which delays the hip part of the leg angles by t_s).
+AFFERENT_CHANNELS: tuple[tuple[str, int, str, float], ...] = (
+    ("lce", 22, "muscle", 1.0),
+    ("vce", 22, "muscle", 0.0),
+    ("F", 22, "muscle", 0.0),
+    ("stance", 2, "t_m", 0.0),
+    ("load", 2, "t_s", 0.0),
+    ("theta", 2, "trunk", 0.0),
+    ("dtheta", 2, "trunk", 0.0),
+    ("theta_f", 2, "trunk", 0.0),
+    ("dtheta_f", 2, "trunk", 0.0),
+    ("alpha_tgt_s", 2, "target", math.radians(70)),
+    ("alpha_tgt_f", 2, "target", math.radians(90)),
+    ("sel_tgt_s", 2, "t_ss", math.radians(70)),
+    ("sel_tgt_f", 2, "t_ss", math.radians(90)),
+    ("sel_alpha_s", 2, "t_m", math.radians(90)),
+    ("sel_alpha_f", 2, "t_m", math.radians(90)),
+)
 
 
 def _aff_layout(dt: float) -> tuple[tuple[int, ...], np.ndarray, dict[str, slice]]:
-    """Channel delays (steps), initial values and slices of the afferent delay line (spec §3)."""
-    md = np.tile(np.asarray(dl.muscle_delay_steps(dt)), 2)  # 22, L then R
-    s_trunk = dl.steps_for(dl.T_TRUNK, dt, "t_ss + t_s")
-    s_tgt = dl.steps_for(dl.T_TARGET, dt, "t_ss + t_s")
-    s_ss = dl.steps_for(dl.T_SS, dt, "t_ss")
-    s_m = dl.steps_for(dl.T_M, dt, "t_m")
-    s_s = dl.steps_for(dl.T_S, dt, "t_s")
-    parts = [  # name, size, delay(s), init
-        ("lce", 22, md, 1.0),
-        ("vce", 22, md, 0.0),
-        ("F", 22, md, 0.0),
-        ("stance", 2, s_m, 0.0),
-        ("load", 2, s_s, 0.0),
-        ("theta", 2, s_trunk, 0.0),
-        ("dtheta", 2, s_trunk, 0.0),
-        ("theta_f", 2, s_trunk, 0.0),
-        ("dtheta_f", 2, s_trunk, 0.0),
-        ("alpha_tgt_s", 2, s_tgt, math.radians(70)),
-        ("alpha_tgt_f", 2, s_tgt, math.radians(90)),
-        ("sel_tgt_s", 2, s_ss, math.radians(70)),
-        ("sel_tgt_f", 2, s_ss, math.radians(90)),
-        ("sel_alpha_s", 2, s_m, math.radians(90)),
-        ("sel_alpha_f", 2, s_m, math.radians(90)),
-    ]
+    """Per-channel delays (steps), initial values and each named signal's slice of the afferent delay line."""
+    steps = {
+        "muscle": np.tile(np.asarray(dl.muscle_delay_steps(dt)), 2),  # 22, L then R
+        "trunk": dl.steps_for(dl.T_TRUNK, dt, "t_ss + t_s"),
+        "target": dl.steps_for(dl.T_TARGET, dt, "t_ss + t_s"),
+        "t_ss": dl.steps_for(dl.T_SS, dt, "t_ss"),
+        "t_m": dl.steps_for(dl.T_M, dt, "t_m"),
+        "t_s": dl.steps_for(dl.T_S, dt, "t_s"),
+    }
     delays, inits, slices, k = [], [], {}, 0
-    for name, n, d, v in parts:
-        delays.extend(np.broadcast_to(np.asarray(d), (n,)).tolist())
+    for name, n, d, v in AFFERENT_CHANNELS:
+        delays.extend(np.broadcast_to(np.asarray(steps[d]), (n,)).tolist())
         inits.extend([v] * n)
         slices[name] = slice(k, k + n)
         k += n
@@ -315,24 +351,59 @@ class Rollout:
         ctrl: prm.Control,
         scn: scn_mod.Scenario | None = None,
         offset: sp.Afferent | None = None,
-    ) -> tuple[RolloutState, tuple]:
-        """Advance one world by one control step; returns the new state and step outputs.
+    ) -> tuple[RolloutState, StepRecord]:
+        """Advance one world by one control step (spec §4.8); returns the new state and the step's record.
 
-        ``scn`` sets gravity, the heightfield, a pelvis push and an epidural pulse for this world (the
-        default scenario if None); ``offset`` is an extra afferent offset applied at every step.
+        Phases: sense → supraspinal targets → afferent delays → swing-leg selection → spinal → efferent
+        delays → muscles → physics → metrics and fall checks. ``scn`` sets gravity, the heightfield, a
+        pelvis push and an epidural pulse for this world (the default scenario if None); ``offset`` is an
+        extra afferent offset applied at every step.
         """
-        cfg, sl, dt, body = self.cfg, self.sl, self.dt, self.body
         scn = self.scenario() if scn is None else scn
-        time_now = st.t.astype(jnp.float32) * dt
+        time_now = st.t.astype(jnp.float32) * self.dt
+        model = self._world_model(st.data, scn)
+        offset = self._epidural(scn, time_now, offset)
+        s, load_f = self._sense(st)
+        targets = self._supraspinal(ctrl, s)
+        aff_line, delayed = self._delay_afferents(st, s, load_f, targets)
+        aff = self._afferent(delayed)
+        spinal, out = sp.spinal_step(ctrl, aff, st.spinal, m4_wiring=self.cfg.m4_wiring, offset=offset)
+        eff_line, stim_d = self._delay_efferents(st, out)
+        mstate, mout = mus.step(
+            st.muscle, stim_d, s.phi, s.dphi, self.dt, self.cfg.muscle_substeps, self.cfg.muscle_unroll
+        )
+        d, ground = self._physics(model, self._apply_forces(st.data, scn, time_now, s, mout), st.ground, scn, s)
+        mus_sig = jnp.stack([mout.lce_norm, mout.vce_norm, mout.F_norm])
+        power = jnp.sum(self.metabolic(mout, stim_d))
+        power = jnp.where(jnp.isfinite(power), power, 0.0)
+        met = self._metrics(st.metrics, s, power, st.t)
+        new = RolloutState(
+            data=d,
+            muscle=mstate,
+            mus_sig=mus_sig,
+            spinal=spinal,
+            aff=aff_line,
+            eff=eff_line,
+            load_f=load_f,
+            ground=ground,
+            t=st.t + 1,
+            metrics=met,
+        )
+        return self._freeze_fallen(st, new, scn, s), StepRecord(sensors=s, muscles=mout, spinal=out, stim=stim_d)
+
+    def _world_model(self, data: mjx.Data, scn: scn_mod.Scenario) -> mjx.Model:
+        """The MJX model of this world's step: its gravity, and (MuJoCo contact) the terrain boxes under the
+        feet and the obstacle boxes of its scenario."""
+        body = self.body
         model = body.mjx_model
         model = model.replace(opt=model.opt.replace(gravity=scn.gravity))
         gpos, gsize = model.geom_pos, model.geom_size
         if self.point_contact:  # one box per foot sphere, its top at the ground under it (terrain.point_boxes)
-            xy = st.data.geom_xpos[jnp.asarray(body.contact_geoms)][..., :2]  # (2, 4, 2)
+            xy = data.geom_xpos[jnp.asarray(body.contact_geoms)][..., :2]  # (2, 4, 2)
             ids = jnp.asarray(body.tile_ids).reshape(-1)
             gpos = gpos.at[ids].set(tr.point_boxes(scn.tile_x, scn.tile_h, xy).reshape(-1, 3))
         elif self.has_tiles:  # the three tiles under and around each foot (terrain.tile_boxes)
-            x_feet = st.data.geom_xpos[jnp.asarray(body.contact_geoms)][..., 0].mean(axis=-1)  # (2,)
+            x_feet = data.geom_xpos[jnp.asarray(body.contact_geoms)][..., 0].mean(axis=-1)  # (2,)
             for leg in range(2):
                 p, z = tr.tile_boxes(scn.tile_x, scn.tile_h, x_feet[leg])
                 ids = jnp.asarray(body.tile_ids[leg])
@@ -342,79 +413,102 @@ class Rollout:
             gpos, gsize = gpos.at[ids].set(scn.obs_pos), gsize.at[ids].set(scn.obs_size)
         if (self.has_tiles or self.n_obstacles) and not self.paper:
             model = model.replace(geom_pos=gpos, geom_size=gsize)
+        return model
+
+    def _epidural(self, scn: scn_mod.Scenario, time_now: jax.Array, offset: sp.Afferent | None) -> sp.Afferent:
+        """The afferent offset of this step: the scenario's epidural pulse while it is on, plus ``offset``."""
         stim_on = (time_now >= scn.stim_t0) & (time_now < scn.stim_t1)
         pulse = jax.tree.map(lambda a: jnp.where(stim_on, a, jnp.zeros_like(a)), scn.stim)
-        offset = pulse if offset is None else jax.tree.map(jnp.add, offset, pulse)
-        s = read_sensors(body, st.data, cfg.hip_load, st.ground)
-        load_f = filter_load(st.load_f, s.load, dt)
+        return pulse if offset is None else jax.tree.map(jnp.add, offset, pulse)
+
+    def _sense(self, st: RolloutState) -> tuple[Sensors, jax.Array]:
+        """Sensors of the current state (spec §1.4) and the filtered leg load."""
+        s = read_sensors(self.body, st.data, self.cfg.hip_load, st.ground)
+        return s, filter_load(st.load_f, s.load, self.dt)
+
+    def _supraspinal(self, ctrl: prm.Control, s: Sensors) -> dict[str, jax.Array]:
+        """Body-frame foot-placement targets (spec §5.1) and the leg angles the swing-leg selector compares
+        them with (spec §5.2), each (2,), undelayed."""
         alpha_s, alpha_f = ss.leg_angles(s.phi)
         tgt_s, tgt_f = ss.targets(
             ctrl, ss.FootState(ds=s.ds, vs=s.vs, df=s.df, vf=s.vf, theta=s.theta, theta_f=s.theta_f)
         )
+        return {"tgt_s": tgt_s, "tgt_f": tgt_f, "alpha_s": alpha_s, "alpha_f": alpha_f}
+
+    def _delay_afferents(
+        self, st: RolloutState, s: Sensors, load_f: jax.Array, sup: dict[str, jax.Array]
+    ) -> tuple[dl.DelayLine, dict[str, jax.Array]]:
+        """Push this step's afferent signals into the afferent delay line; returns the line and every
+        channel of :data:`AFFERENT_CHANNELS` as it arrives now (spec §3)."""
         two = jnp.ones(2)
-        x = jnp.concatenate(
-            [
-                st.mus_sig[0].reshape(22),
-                st.mus_sig[1].reshape(22),
-                st.mus_sig[2].reshape(22),
-                s.contact,
-                load_f,
-                s.theta * two,
-                s.dtheta * two,
-                s.theta_f,
-                s.dtheta_f,
-                tgt_s,
-                tgt_f,
-                tgt_s,
-                tgt_f,
-                alpha_s,
-                alpha_f,
-            ]
-        ).astype(jnp.float32)
-        aff_line, y = dl.delay_step(st.aff, x)
-        g = lambda k: y[sl[k]]
-        select = ss.select_swing_leg(g("sel_tgt_s"), g("sel_tgt_f"), g("sel_alpha_s"), g("sel_alpha_f"))
-        aff = sp.Afferent(
-            lce=g("lce").reshape(2, 11),
-            vce=g("vce").reshape(2, 11),
-            F=g("F").reshape(2, 11),
-            stance=g("stance"),
-            load=g("load"),
-            theta=g("theta"),
-            dtheta=g("dtheta"),
-            theta_f=g("theta_f"),
-            dtheta_f=g("dtheta_f"),
-            alpha_tgt_s=g("alpha_tgt_s"),
-            alpha_tgt_f=g("alpha_tgt_f"),
+        signals = {
+            "lce": st.mus_sig[0].reshape(22),
+            "vce": st.mus_sig[1].reshape(22),
+            "F": st.mus_sig[2].reshape(22),
+            "stance": s.contact,
+            "load": load_f,
+            "theta": s.theta * two,
+            "dtheta": s.dtheta * two,
+            "theta_f": s.theta_f,
+            "dtheta_f": s.dtheta_f,
+            "alpha_tgt_s": sup["tgt_s"],
+            "alpha_tgt_f": sup["tgt_f"],
+            "sel_tgt_s": sup["tgt_s"],
+            "sel_tgt_f": sup["tgt_f"],
+            "sel_alpha_s": sup["alpha_s"],
+            "sel_alpha_f": sup["alpha_f"],
+        }
+        x = jnp.concatenate([signals[name] for name in self.sl]).astype(jnp.float32)
+        line, y = dl.delay_step(st.aff, x)
+        return line, {name: y[sl] for name, sl in self.sl.items()}
+
+    def _afferent(self, y: dict[str, jax.Array]) -> sp.Afferent:
+        """The spinal layer's input from the delayed channels, with the swing-leg selection (spec §5.2)."""
+        select = ss.select_swing_leg(y["sel_tgt_s"], y["sel_tgt_f"], y["sel_alpha_s"], y["sel_alpha_f"])
+        return sp.Afferent(
+            lce=y["lce"].reshape(2, 11),
+            vce=y["vce"].reshape(2, 11),
+            F=y["F"].reshape(2, 11),
+            stance=y["stance"],
+            load=y["load"],
+            theta=y["theta"],
+            dtheta=y["dtheta"],
+            theta_f=y["theta_f"],
+            dtheta_f=y["dtheta_f"],
+            alpha_tgt_s=y["alpha_tgt_s"],
+            alpha_tgt_f=y["alpha_tgt_f"],
             select=select,
         )
-        spinal, out = sp.spinal_step(ctrl, aff, st.spinal, m4_wiring=cfg.m4_wiring, offset=offset)
-        if body.planar:  # sagittal model: HAB/HAD inactive
-            stim_now = out.stim.at[:, :2].set(0.01)
-        else:
-            stim_now = out.stim
-        eff_line, stim_d = dl.delay_step(st.eff, stim_now.reshape(22))
-        stim_d = stim_d.reshape(2, 11)
-        mstate, mout = mus.step(st.muscle, stim_d, s.phi, s.dphi, dt, cfg.muscle_substeps, cfg.muscle_unroll)
+
+    def _delay_efferents(self, st: RolloutState, out: sp.SpinalOut) -> tuple[dl.DelayLine, jax.Array]:
+        """Push the net stimulation into the efferent delay line (spec §3); returns it and the delivered
+        (2, 11) stimulation. The sagittal body's HAB/HAD get the minimum stimulation."""
+        stim_now = out.stim.at[:, :2].set(0.01) if self.body.planar else out.stim
+        line, stim_d = dl.delay_step(st.eff, stim_now.reshape(22))
+        return line, stim_d.reshape(2, 11)
+
+    def _apply_forces(
+        self, data: mjx.Data, scn: scn_mod.Scenario, time_now: jax.Array, s: Sensors, mout: mus.MuscleOut
+    ) -> mjx.Data:
+        """``data`` with the muscles' joint torques (plus the soft joint limits with MuJoCo contact) and the
+        scenario's pelvis push applied."""
+        body = self.body
         # the paper ground integrates the soft joint limits implicitly with the contact forces (_physics)
         tau = mout.torque if self.paper else mout.torque + soft_limit_torque(s.phi, s.dphi)
         push_on = (time_now >= scn.push_t0) & (time_now < scn.push_t1)
         # the push acts at the pelvis (trunk frame origin, hip height); MuJoCo applies xfrc at the body CoM,
         # so add the moment (pelvis − CoM) × F
         f_push = jnp.where(push_on, scn.push_force, 0.0)
-        lever = st.data.xpos[body.trunk_id] - st.data.xipos[body.trunk_id]
+        lever = data.xpos[body.trunk_id] - data.xipos[body.trunk_id]
         xfrc = (
-            jnp.zeros_like(st.data.xfrc_applied)
-            .at[body.trunk_id]
-            .set(jnp.concatenate([f_push, jnp.cross(lever, f_push)]))
+            jnp.zeros_like(data.xfrc_applied).at[body.trunk_id].set(jnp.concatenate([f_push, jnp.cross(lever, f_push)]))
         )
-        d = st.data.replace(qfrc_applied=generalized_force(body, tau), xfrc_applied=xfrc)
-        d, ground = self._physics(model, d, st.ground, scn, s)
-        mus_sig = jnp.stack([mout.lce_norm, mout.vce_norm, mout.F_norm])
-        power = jnp.sum(self.metabolic(mout, stim_d))
-        power = jnp.where(jnp.isfinite(power), power, 0.0)
-        met = self._metrics(st.metrics, s, power, st.t)
-        # fall and divergence checks on the new state
+        return data.replace(qfrc_applied=generalized_force(body, tau), xfrc_applied=xfrc)
+
+    def _freeze_fallen(self, st: RolloutState, new: RolloutState, scn: scn_mod.Scenario, s: Sensors) -> RolloutState:
+        """Fall and divergence checks on the new state (spec §7.1); a fallen or diverged world keeps its
+        last good state (it never poisons anything) and stops accumulating."""
+        cfg, d, mstate = self.cfg, new.data, new.muscle
         new_ok = (
             jnp.all(jnp.isfinite(d.qpos))
             & jnp.all(jnp.isfinite(d.qvel))
@@ -431,29 +525,14 @@ class Rollout:
         physical = (jnp.linalg.norm(s.trunk_vel) < MAX_SPEED) & (s.trunk_com[2] - g_trunk < 3.0)
         ok = new_ok & s.finite & physical
         alive_next = st.metrics.alive & ok & upright
-        met = met.replace(
+        met = new.metrics.replace(
             alive=alive_next,
             diverged=st.metrics.diverged | (st.metrics.alive & ~ok),
             fall_step=jnp.where(st.metrics.alive & ~alive_next, st.t, st.metrics.fall_step),
         )
-        new = RolloutState(
-            data=d,
-            muscle=mstate,
-            mus_sig=mus_sig,
-            spinal=spinal,
-            aff=aff_line,
-            eff=eff_line,
-            load_f=load_f,
-            ground=ground,
-            t=st.t + 1,
-            metrics=met,
-        )
-        # a fallen or diverged world keeps its last good state (never poisons anything)
-        keep_new = alive_next
-        frozen = jax.tree.map(lambda a, b: jnp.where(keep_new, a, b), new, st)
-        frozen = frozen.replace(metrics=jax.tree.map(lambda a, b: jnp.where(st.metrics.alive, a, b), met, st.metrics))
-        rec = (s, mout, out, stim_d)
-        return frozen, rec
+        new = new.replace(metrics=met)
+        frozen = jax.tree.map(lambda a, b: jnp.where(alive_next, a, b), new, st)
+        return frozen.replace(metrics=jax.tree.map(lambda a, b: jnp.where(st.metrics.alive, a, b), met, st.metrics))
 
     def _physics(
         self, model: mjx.Model, d: mjx.Data, ground: gr.GroundState, scn: scn_mod.Scenario, s: Sensors
@@ -585,37 +664,93 @@ class Rollout:
 
         return jax.jit(run)
 
-    def advance(
-        self, st: RolloutState, ctrls: prm.Control, scn: scn_mod.Scenario, n_steps: int, td0: jax.Array | None = None
-    ) -> RolloutState:
-        """Batched worlds advanced by exactly ``n_steps`` steps: whole chunks of ``cfg.chunk`` in a
-        ``while_loop`` that stops early once every world has fallen, then the remainder. Trace in ``jit``.
+    # -- the world runner ------------------------------------------------------------------------------
+    def run(
+        self,
+        st: RolloutState,
+        ctrl: prm.Control,
+        scn: scn_mod.Scenario,
+        n: int,
+        *,
+        record: Callable[[RolloutState, StepRecord], Any] | None = None,
+        every: int = 1,
+        schedule: int = 0,
+        chunk: int = 0,
+        watch: Watch | None = None,
+    ) -> Run:
+        """Advance worlds by ``n`` control steps (:meth:`step`); trace inside ``jit``.
 
-        With ``td0`` (N,) ``ctrls`` carries a schedule of K sets per world (leading axes N, K): each step
-        uses set ``clip(n_td − td0, 0, K − 1)`` (:func:`scheduled_control`)."""
-        chunk = max(1, min(n_steps, self.chunk_steps))
-        n_full, rem = divmod(n_steps, chunk)
-        if td0 is None:
-            vstep = jax.vmap(lambda s, c, e: self.step(s, c, e)[0])
+        ``st`` is one world, or N worlds with a leading axis (then ``ctrl`` and ``scn`` have it too and the
+        step is ``vmap``-ed). Options:
+
+        * ``record(state_after, record) -> row``: one row per ``every`` steps, of the last step of each
+          group; the rows have a leading axis ``n // every`` (after the world axis), and ``n`` must be a
+          multiple of ``every``.
+        * ``schedule`` > 0: ``ctrl`` is a schedule of K sets (leading axis K after the world axis); a step
+          before control step ``schedule`` uses set 0, a later one set ``n_td − n_td(schedule)`` (touch-downs
+          since the switch step, clipped to K − 1; :func:`scheduled_control`, spec §8, docs/unsteady.md).
+          A run with a schedule must start at or before step ``schedule``.
+        * ``chunk`` > 0: the steps run in ``while_loop`` chunks of ``chunk`` steps (then the remainder) that
+          stop early once every world has fallen, or once ``watch.done`` holds. No ``record`` then.
+        * ``watch``: a carry updated after every step (:class:`Watch`; its functions see the states as ``st``
+          is, with the world axis if batched), returned in :attr:`Run.watch`.
+        """
+        if record is not None and (chunk or n % every):
+            raise ValueError("run: record needs chunk = 0 and n a multiple of every")
+        batched = jnp.ndim(st.t) == 1
+
+        def one(s: RolloutState, c: prm.Control, e: scn_mod.Scenario, td0: jax.Array):
+            if schedule:  # the touch-down count at the switch step, then one more set per touch-down
+                td0 = jnp.where(s.t == schedule, s.metrics.n_td, td0)
+                c = scheduled_control(c, jnp.where(s.t < schedule, 0, s.metrics.n_td - td0))
+            new, rec = self.step(s, c, e)
+            return new, rec, td0
+
+        stepper = jax.vmap(one) if batched else one
+        td0 = jnp.zeros(jnp.shape(st.t), jnp.int32)
+
+        def advance(carry, _):
+            s, td, w = carry
+            new, rec, td = stepper(s, ctrl, scn, td)
+            w = None if watch is None else watch.update(w, s, new)
+            return (new, td, w), rec
+
+        def steps(carry, length: int):
+            return jax.lax.scan(lambda c, x: (advance(c, x)[0], None), carry, None, length=length)[0]  # time loop
+
+        carry = (st, td0, None if watch is None else watch.init)
+        rows = None
+        if record is not None:
+
+            def group(carry, _):
+                if every > 1:
+                    carry = steps(carry, every - 1)
+                carry, rec = advance(carry, None)
+                return carry, (jax.vmap(record) if batched else record)(carry[0], rec)
+
+            carry, rows = jax.lax.scan(group, carry, None, length=n // every)  # record loop: a row per `every`
+            if batched:
+                rows = jax.tree.map(lambda a: jnp.swapaxes(a, 0, 1), rows)
+        elif chunk:
+            size = max(1, min(n, chunk))
+            n_full, rem = divmod(n, size)
+
+            def going(c) -> jax.Array:
+                on = jnp.any(c[0].metrics.alive)
+                return on if watch is None or watch.done is None else on & ~watch.done(c[2])
+
+            def body(cc):
+                c, k = cc
+                return steps(c, size), k + 1
+
+            carry = jax.lax.while_loop(  # the chunks, stopping early
+                lambda cc: (cc[1] < n_full) & going(cc[0]), body, (carry, jnp.array(0, jnp.int32))
+            )[0]
+            if rem:
+                carry = jax.lax.cond(jnp.any(carry[0].metrics.alive), lambda c: steps(c, rem), lambda c: c, carry)
         else:
-            vstep = jax.vmap(lambda s, c, e, k: self.step(s, scheduled_control(c, s.metrics.n_td - k), e)[0])
-
-        def steps(st, length):
-            args = (ctrls, scn) if td0 is None else (ctrls, scn, td0)
-            return jax.lax.scan(lambda s, _: (vstep(s, *args), None), st, None, length=length)[0]
-
-        def body_fn(carry):
-            st, k = carry
-            return steps(st, chunk), k + 1
-
-        def cond(carry):
-            st, k = carry
-            return (k < n_full) & jnp.any(st.metrics.alive)
-
-        st = jax.lax.while_loop(cond, body_fn, (st, jnp.array(0, jnp.int32)))[0]
-        if rem:
-            st = jax.lax.cond(jnp.any(st.metrics.alive), lambda s: steps(s, rem), lambda s: s, st)
-        return st
+            carry = steps(carry, n)
+        return Run(state=carry[0], rows=rows, watch=carry[2])
 
     @property
     def switch_steps(self) -> int:
@@ -623,23 +758,26 @@ class Rollout:
         return int(round(self.cfg.switch_time / self.dt)) if self.cfg.switch_time > 0 else 0
 
     def _local_world_fn(self) -> Callable[[jax.Array, scn_mod.Scenario], Summary]:
+        n_sw = self.switch_steps
+
         def run(raw: jax.Array, scn: scn_mod.Scenario) -> Summary:
             n = raw.shape[0]
             qvel0 = jnp.broadcast_to(self.qvel0, (n, self.qvel0.shape[0]))
             qvel0 = qvel0.at[:, 0].add(scn.v0_offset)
             qpos0 = jnp.broadcast_to(self.qpos0, (n, self.qpos0.shape[0]))
-            if not self.switch_steps:
+            if not n_sw:
                 ctrls = jax.vmap(prm.to_control)(raw)
                 st = jax.vmap(self.init)(raw, qpos0, qvel0)
-                st = self.advance(st, ctrls, scn, self.n_steps)
+                st = self.run(st, ctrls, scn, self.n_steps, chunk=self.chunk_steps).state
                 return jax.vmap(self.summarize)(st.metrics, st.t)
             if raw.ndim != 3:
                 raise ValueError(f"a schedule rollout needs raw (N, K, 82), got {raw.shape}")
-            # spec §8 unsteady behaviours: set 0 until switch_time, then one more set per touch-down
+            # spec §8 unsteady behaviours: set 0 until switch_time, then one more set per touch-down; the
+            # early-stop chunks restart at the switch
             seq = jax.vmap(jax.vmap(prm.to_control))(raw)
             st = jax.vmap(self.init)(raw[:, 0], qpos0, qvel0)
-            st = self.advance(st, scheduled_control(seq, jnp.zeros(n, jnp.int32)), scn, self.switch_steps)
-            st = self.advance(st, seq, scn, self.n_steps - self.switch_steps, td0=st.metrics.n_td)
+            st = self.run(st, seq, scn, n_sw, schedule=n_sw, chunk=self.chunk_steps).state
+            st = self.run(st, seq, scn, self.n_steps - n_sw, schedule=n_sw, chunk=self.chunk_steps).state
             return jax.vmap(self.summarize)(st.metrics, st.t)
 
         return run
@@ -672,45 +810,29 @@ class Rollout:
         ``every`` steps."""
         n_rec = self.n_steps // every
         scn = self.scenario() if scn is None else scn
-
         n_sw = self.switch_steps
 
+        def row(s: RolloutState, rec: StepRecord) -> Trace:
+            sens = rec.sensors
+            return Trace(
+                t=s.t.astype(jnp.float32) * self.dt,
+                phi=sens.phi,
+                torque=rec.muscles.torque,
+                grf=sens.grf,
+                contact=sens.contact,
+                A=rec.muscles.A,
+                stim=rec.stim,
+                contrib=rec.spinal.contrib,
+                prestim=rec.spinal.prestim,
+                trunk=jnp.stack([sens.theta, sens.theta_roll, sens.yaw]),
+                com=sens.body_com,
+                qpos=s.data.qpos,
+            )
+
         def run(raw: jax.Array):
-            sched = n_sw > 0
-            ctrl = jax.vmap(prm.to_control)(raw) if sched else prm.to_control(raw)
-            st = self.init(raw[0] if sched else raw)
-
-            def inner(carry, _):
-                s, td0 = carry
-                if sched:  # as in the world function: set 0 until switch_time, then one more per touch-down
-                    td0 = jnp.where(s.t == n_sw, s.metrics.n_td, td0)
-                    c = scheduled_control(ctrl, jnp.where(s.t < n_sw, 0, s.metrics.n_td - td0))
-                else:
-                    c = ctrl
-                s2, (sens, mout, out, stim_d) = self.step(s, c, scn)
-                return (s2, td0), (sens, mout, out, stim_d)
-
-            def outer(carry, _):
-                carry, recs = jax.lax.scan(inner, carry, None, length=every)
-                s = carry[0]
-                sens, mout, out, stim_d = jax.tree.map(lambda a: a[-1], recs)
-                row = Trace(
-                    t=s.t.astype(jnp.float32) * self.dt,
-                    phi=sens.phi,
-                    torque=mout.torque,
-                    grf=sens.grf,
-                    contact=sens.contact,
-                    A=mout.A,
-                    stim=stim_d,
-                    contrib=out.contrib,
-                    prestim=out.prestim,
-                    trunk=jnp.stack([sens.theta, sens.theta_roll, sens.yaw]),
-                    com=sens.body_com,
-                    qpos=s.data.qpos,
-                )
-                return carry, row
-
-            (st, _), trace = jax.lax.scan(outer, (st, jnp.array(0, jnp.int32)), None, length=n_rec)
-            return self.summarize(st.metrics, st.t), trace
+            ctrl = jax.vmap(prm.to_control)(raw) if n_sw else prm.to_control(raw)
+            st = self.init(raw[0] if n_sw else raw)
+            out = self.run(st, ctrl, scn, n_rec * every, record=row, every=every, schedule=n_sw)
+            return self.summarize(out.state.metrics, out.state.t), out.rows
 
         return jax.jit(run)

@@ -166,15 +166,15 @@ def spinal_step(
     ctrl: Control,
     aff: Afferent,
     state: SpinalState,
-    m4_wiring: M4Wiring = "paper",
+    m4_wiring: M4Wiring = "sg_code",
     offset: Afferent | None = None,
 ) -> tuple[SpinalState, SpinalOut]:
     """One control step of the spinal layer for both legs (spec §4.2–§4.8).
 
     ``offset`` (an :class:`Afferent`) is added to every afferent signal before use (epidural
-    stimulation hook, §8/§9.22); ``None`` means no offset. ``m4_wiring="sg_code"`` makes row 30
-    (``G_HFL4_HAMc``) act on the contralateral RF (M8) and row 32 (``G_GLU4_RFc``) on the contralateral
-    HAM (M9), as in [SG]'s code (§10.1); ``"paper"`` follows §4.3.
+    stimulation hook, §8/§9.22); ``None`` means no offset. ``m4_wiring="sg_code"`` (the default, as in every
+    config and run) makes row 30 (``G_HFL4_HAMc``) act on the contralateral RF (M8) and row 32
+    (``G_GLU4_RFc``) on the contralateral HAM (M9), as in [SG]'s code (§10.1); ``"paper"`` follows §4.3.
     """
     if m4_wiring not in ("paper", "sg_code"):
         raise ValueError(f"m4_wiring must be 'paper' or 'sg_code', got {m4_wiring!r}")

@@ -174,3 +174,28 @@ def test_scheduled_control_index():
     got = scheduled_control(both, jnp.asarray([0, 5]))
     np.testing.assert_array_equal(leaf(jax.tree.map(lambda a: a[0], got)), ref[0])
     np.testing.assert_array_equal(leaf(jax.tree.map(lambda a: a[1], got)), ref[2])
+
+
+def test_afferent_channels_by_name():
+    """The afferent line's named channels tile it in order, with the delays of docs/ARCHITECTURE.md."""
+    from reflexjax import delay as dl
+    from reflexjax.rollout import AFFERENT_CHANNELS, _aff_layout
+
+    dt = 0.0025
+    delays, init, sl = _aff_layout(dt)
+    assert list(sl) == [name for name, *_ in AFFERENT_CHANNELS]
+    assert sl["lce"].start == 0 and sl["sel_alpha_f"].stop == len(delays) == len(init) == 22 * 3 + 2 * 12
+    assert all(a.stop == b.start for a, b in zip(list(sl.values())[:-1], list(sl.values())[1:], strict=True))
+    steps = lambda t: round(t / dt)
+    d = lambda name: set(delays[sl[name]])
+    assert d("stance") == d("sel_alpha_s") == d("sel_alpha_f") == {steps(dl.T_M)}  # selector's leg angles: t_m
+    assert d("load") == {steps(dl.T_S)} and d("sel_tgt_s") == {steps(dl.T_SS)}
+    assert d("theta") == d("alpha_tgt_f") == {steps(dl.T_SS + dl.T_S)}
+    assert delays[sl["lce"]] == tuple(np.tile(dl.muscle_delay_steps(dt), 2))
+
+
+def test_run_rejects_record_with_chunks(smoke_rollout):
+    ro, _ = smoke_rollout
+    st = ro.init(jnp.asarray(prm.default_raw(), jnp.float32))
+    with pytest.raises(ValueError, match="record needs"):
+        ro.run(st, prm.to_control(prm.default_raw()), ro.scenario(), 4, record=lambda s, r: s.t, chunk=2)
