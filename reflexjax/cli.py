@@ -230,7 +230,7 @@ def _check_duration(duration: float | None) -> None:
 
 def _cmd_report(a: argparse.Namespace) -> int:
     from reflexjax import runfolder as rf
-    from reflexjax.report import report_command
+    from reflexjax.studies.report import report_command
 
     _check_duration(a.duration)
     rf.ensure_dir(a.out)  # before the rollout: a bad --out is found at once
@@ -239,7 +239,7 @@ def _cmd_report(a: argparse.Namespace) -> int:
 
 def _cmd_render(a: argparse.Namespace) -> int:
     from reflexjax import runfolder as rf
-    from reflexjax.render import render_command
+    from reflexjax.studies.render import render_command
 
     _check_duration(a.duration)
     out = Path(a.out)
@@ -249,7 +249,7 @@ def _cmd_render(a: argparse.Namespace) -> int:
 
 def _cmd_demo(a: argparse.Namespace) -> int:
     from reflexjax import runfolder as rf
-    from reflexjax.report import demo_command
+    from reflexjax.studies.report import demo_command
 
     _check_duration(a.duration)
     rf.ensure_dir(a.out)
@@ -331,9 +331,9 @@ def build_parser() -> argparse.ArgumentParser:
         import importlib
 
         try:
-            m = importlib.import_module(f"reflexjax.{mod}")
+            m = importlib.import_module(f"reflexjax.studies.{mod}")
         except ModuleNotFoundError as err:
-            if err.name != f"reflexjax.{mod}":
+            if err.name != f"reflexjax.studies.{mod}":
                 raise
             continue
         if hasattr(m, "register"):

@@ -46,6 +46,7 @@ import jax.numpy as jnp
 import numpy as np
 from flax import struct
 
+from reflexjax import muscle as mus
 from reflexjax.errors import UserError
 
 __all__ = [
@@ -84,7 +85,7 @@ __all__ = [
 N_PARAMS = 82
 FORMAT = "reflexjax-params-1"
 #: Muscle order of the (11,) prestimulation vectors (docs/ARCHITECTURE.md).
-MUSCLES = ("HAB", "HAD", "HFL", "GLU", "HAM", "RF", "VAS", "BFSH", "GAS", "SOL", "TA")
+MUSCLES = mus.NAMES  # spec §2 order (muscle.NAMES)
 GROUPS = ("foot_placement", "stance", "swing", "transition")
 #: Group sizes of spec §6.1.
 GROUP_SIZES = {"foot_placement": 7, "stance": 40, "swing": 31, "transition": 4}

@@ -28,10 +28,11 @@ import jax.numpy as jnp
 import numpy as np
 from flax import struct
 
+from reflexjax import muscle as mus
 from reflexjax.params import Control
 
 # --- muscle indices (spec §2.2 order; identical to reflexjax.muscle)
-MUSCLES = ("HAB", "HAD", "HFL", "GLU", "HAM", "RF", "VAS", "BFSH", "GAS", "SOL", "TA")
+MUSCLES = mus.NAMES  # spec §2 order (muscle.NAMES)
 HAB, HAD, HFL, GLU, HAM, RF, VAS, BFSH, GAS, SOL, TA = range(11)
 N_MUSCLES = 11
 N_MODULES = 10  #: contrib axis: module Mi at index i - 1

@@ -12,11 +12,13 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from reflexjax import analysis as an
 from reflexjax import spinal as sp
 from reflexjax.errors import UserError
 from reflexjax.evaluate import load_run
 from reflexjax.gait import find_cycle
+from reflexjax.studies import analysis as an
+from reflexjax.studies import modules as mc
+from reflexjax.studies import stim as es
 
 PNG_MAGIC = b"\x89PNG\r\n\x1a\n"
 DURATION = 1.0  # s simulated (modules); the stimulation batch runs to the end of its response window (0.6 s)
@@ -34,16 +36,16 @@ def gait(root: Path):
 @pytest.fixture(scope="module")
 def modules(gait, tmp_path_factory):
     _, raw, cfg = gait
-    res = an.module_contributions(cfg, raw, DURATION, rough_height=0.02, rough_start=0.3, steady_on_tiles=True)
+    res = mc.module_contributions(cfg, raw, DURATION, rough_height=0.02, rough_start=0.3, steady_on_tiles=True)
     out = tmp_path_factory.mktemp("modules")
-    return res, out, an.write_modules(out, res)
+    return res, out, mc.write_modules(out, res)
 
 
 @pytest.fixture(scope="module")
 def stims(gait):
     _, raw, cfg = gait
-    zero = an.stim_test(cfg, raw, amplitude=0.0, phases=1, duration=DURATION, cycle=CYCLE)
-    pos = an.stim_test(cfg, raw, amplitude=0.1, phases=1, duration=DURATION, cycle=CYCLE)
+    zero = es.stim_test(cfg, raw, amplitude=0.0, phases=1, duration=DURATION, cycle=CYCLE)
+    pos = es.stim_test(cfg, raw, amplitude=0.1, phases=1, duration=DURATION, cycle=CYCLE)
     return zero, pos
 
 
@@ -61,20 +63,20 @@ def test_modules_outputs(modules):
     assert len(rows) == 2 * 11 * 10 and all(len(r) == len(header) for r in rows)
     vals = np.asarray([[float(x) for x in r[4:]] for r in rows])
     assert np.all(np.isfinite(vals))
-    assert {r[0] for r in rows} == set(an.CONDITIONS)
+    assert {r[0] for r in rows} == set(mc.CONDITIONS)
     assert not any(res.fell) and all(w["samples"] > 0 for w in res.windows)
-    table = an.modules_table(res)
+    table = mc.modules_table(res)
     assert "M7" in table and "< 2" in table and "36" in table
 
 
 def test_modules_physics(modules):
     """Only pathways of spec §4.7 contribute; stance force feedback (M1 → SOL) drives SOL in both conditions."""
     res = modules[0]
-    for j, mu in enumerate(an.MUSCLES):
+    for j, mu in enumerate(es.MUSCLES):
         for k in range(sp.N_MODULES):
             if k + 1 not in sp.MEMBERSHIP[mu]:
                 assert np.all(res.peak_stim[:, :, j, k] == 0) and np.all(res.min_stim[:, :, j, k] == 0), (mu, k + 1)
-    sol_m1 = res.combined("peak_act")[:, an.MUSCLES.index("SOL"), 0]
+    sol_m1 = res.combined("peak_act")[:, es.MUSCLES.index("SOL"), 0]
     assert np.all(sol_m1 > 0.05), sol_m1
 
 
@@ -86,20 +88,20 @@ def test_stim_null_and_response(stims, tmp_path):
         assert r.cycle_source == "given" and not any(r.fell)
     assert np.all(zero.ptp == 0.0)  # no pulse, no response
     assert pos.ptp[0, 0].max() > 1e-3  # a 10 % pulse on every afferent evokes a response in some left muscle
-    files = an.write_stim(tmp_path, pos)
+    files = es.write_stim(tmp_path, pos)
     assert {f.name for f in files} == {"stim.csv", "stim_right.csv", "ranges.csv", "stim.png", "stim.json"}
     _png(tmp_path / "stim.png")
     data = np.loadtxt(tmp_path / "stim.csv", delimiter=",", skiprows=1, ndmin=2)
     assert data.shape == (1, 3 + 11) and np.all(np.isfinite(data))
     assert data[0, 1] == 0.0 and data[0, 2] == pytest.approx(CYCLE[0])
-    assert "Fig. 8" in an.stim_table(pos)
+    assert "Fig. 8" in es.stim_table(pos)
 
 
 def test_pulse_offsets_only_sensory_pathways():
-    off = an.pulse_afferent(0.1)
-    for k in an.NOT_PULSED:
+    off = es.pulse_afferent(0.1)
+    for k in es.NOT_PULSED:
         assert np.all(np.asarray(getattr(off, k)) == 0), k
-    for k, r in an.TYPICAL_RANGE.items():
+    for k, r in es.TYPICAL_RANGE.items():
         np.testing.assert_allclose(np.asarray(getattr(off, k)), 0.1 * r, rtol=1e-6)
 
 

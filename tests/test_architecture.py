@@ -18,12 +18,12 @@ LAYERS: dict[str, tuple[str, ...]] = {
     "world": ("body", "ground", "terrain", "scenario", "sensors", "config"),
     "rollout": ("rollout", "cost"),
     "evaluation": ("evaluate",),
-    "studies": ("report", "render", "analysis", "robustness", "studies"),
+    "studies": ("studies",),
     "optimiser": ("optimize", "sweep"),
     "command line": ("cli",),
 }
 #: modules that must never import the optimiser (they sit below it)
-NO_OPTIMIZER = ("evaluate", "studies", "report", "render", "analysis", "robustness")
+NO_OPTIMIZER = ("evaluate", "studies")
 OPTIMIZER = ("optimize", "sweep")
 
 
@@ -125,6 +125,14 @@ def test_layers():
         if _layer(d) > _layer(m)
     ]
     assert not bad, bad
+
+
+def test_module_table_lists_every_module():
+    """docs/ARCHITECTURE.md's module table has a row for every module of the package."""
+    doc = (PKG.parent / "docs" / "ARCHITECTURE.md").read_text(encoding="utf-8")
+    rows = {line.split("|")[1].strip().strip("`") for line in doc.splitlines() if line.startswith("| `")}
+    missing = [str(f.relative_to(PKG)) for f in sorted(PKG.rglob("*.py")) if str(f.relative_to(PKG)) not in rows]
+    assert not missing, missing
 
 
 @pytest.mark.parametrize(

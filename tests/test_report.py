@@ -9,11 +9,12 @@ from types import SimpleNamespace
 import numpy as np
 import pytest
 
-from reflexjax import evaluate, gait, report
+from reflexjax import evaluate, gait
 from reflexjax import params as prm
 from reflexjax.errors import UserError
 from reflexjax.progress import Status
-from reflexjax.render import RenderUnavailable, render_trace
+from reflexjax.studies import report
+from reflexjax.studies.render import RenderUnavailable, render_trace
 
 DURATION = 1.0  # s simulated; the smoke config's evaluation length, so its compiled rollout is shared
 PNG_MAGIC = b"\x89PNG\r\n\x1a\n"

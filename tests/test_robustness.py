@@ -9,9 +9,12 @@ import math
 import numpy as np
 import pytest
 
-from reflexjax import robustness as rb
 from reflexjax.errors import UserError
 from reflexjax.evaluate import load_run
+from reflexjax.studies import batch
+from reflexjax.studies import push as rp
+from reflexjax.studies import robustness as rb
+from reflexjax.studies import terrain as rt
 
 GAIT = "experiments/results/walk_1p2/best_params.json"
 
@@ -31,22 +34,22 @@ def _rows(path) -> list[dict[str, str]]:
 
 
 def test_parse_and_user_errors(tmp_path) -> None:
-    assert rb.parse_numbers("0, 2,4", "--heights") == [0.0, 2.0, 4.0]
-    assert rb.parse_directions("forward,Lateral") == ["forward", "lateral"]
+    assert batch.parse_numbers("0, 2,4", "--heights") == [0.0, 2.0, 4.0]
+    assert rp.parse_directions("forward,Lateral") == ["forward", "lateral"]
     for bad in ("0,a", "0,-2", "", "1,,2", "nan", "2,2"):
         with pytest.raises(UserError):
-            rb.parse_numbers(bad, "--heights", 0.0, 30.0)
+            batch.parse_numbers(bad, "--heights", 0.0, 30.0)
     with pytest.raises(UserError):
-        rb.parse_directions("forward,up")
+        rp.parse_directions("forward,up")
     p = argparse.ArgumentParser()
     rb.register(p.add_subparsers(dest="cmd"))
     a = p.parse_args(["robustness", "terrain", "x.json"])
     assert (a.trials, a.heights, a.out, a.seed, a.duration) == (20, "0,2,4,6,8,10", "out/robustness_terrain", 0, None)
-    assert a.func is rb.terrain_command
+    assert a.func is rt.terrain_command
     a = p.parse_args(["robustness", "push", "x.json"])
     assert (a.onsets, a.iters, a.max_impulse, a.out) == ("0,10,20,30,40", 8, 150.0, "out/robustness_push")
-    assert a.directions.split(",") == list(rb.DIRECTIONS)
-    assert a.func is rb.push_command
+    assert a.directions.split(",") == list(rp.DIRECTIONS)
+    assert a.func is rp.push_command
     for argv in (
         ["terrain", "x.json", "--trials", "0"],
         ["terrain", "x.json", "--heights", "0,-1"],
@@ -60,21 +63,21 @@ def test_parse_and_user_errors(tmp_path) -> None:
 
 
 def test_terrain_profiles_bounded() -> None:
-    prof = rb.terrain_profiles([0.0, 6.0], trials=3, seed=5)
+    prof = rt.terrain_profiles([0.0, 6.0], trials=3, seed=5)
     assert np.all(prof[0] == 0.0)
-    x = rb.tr.grid_x(rb._trial_terrain(0.06))
+    x = rt.tr.grid_x(rt._trial_terrain(0.06))
     for k in range(3):
         h = prof[1, k]
         assert np.all(np.abs(h) <= 0.06 + 1e-7) and np.abs(h).max() > 0.03
-        assert np.all(h[(x < rb.ROUGH_START) | (x >= rb.ROUGH_START + rb.ROUGH_LENGTH)] == 0.0)
+        assert np.all(h[(x < rt.ROUGH_START) | (x >= rt.ROUGH_START + rt.ROUGH_LENGTH)] == 0.0)
     assert not np.array_equal(prof[1, 0], prof[1, 1])  # trials differ
 
 
 def test_direction_vectors() -> None:
-    np.testing.assert_allclose(rb.direction_vector("forward", 0.0), [1, 0, 0])
-    np.testing.assert_allclose(rb.direction_vector("lateral", 0.0), [0, 1, 0], atol=1e-7)  # toward the left leg
-    np.testing.assert_allclose(rb.direction_vector("medial", math.pi / 2), [1, 0, 0], atol=1e-7)
-    np.testing.assert_allclose(rb.direction_vector("backward", math.pi / 2), [0, -1, 0], atol=1e-7)
+    np.testing.assert_allclose(rp.direction_vector("forward", 0.0), [1, 0, 0])
+    np.testing.assert_allclose(rp.direction_vector("lateral", 0.0), [0, 1, 0], atol=1e-7)  # toward the left leg
+    np.testing.assert_allclose(rp.direction_vector("medial", math.pi / 2), [1, 0, 0], atol=1e-7)
+    np.testing.assert_allclose(rp.direction_vector("backward", math.pi / 2), [0, -1, 0], atol=1e-7)
 
 
 def test_terrain_counts_add_up(tmp_path) -> None:
@@ -83,7 +86,7 @@ def test_terrain_counts_add_up(tmp_path) -> None:
     crossed = np.array([[True, True, False, False]])
     fell = np.array([[False, True, True, False]])
     z = np.zeros((1, 4))
-    res = rb.TerrainResult(
+    res = rt.TerrainResult(
         heights_cm=np.array([2.0]),
         seeds=np.arange(4),
         duration=33.3,
@@ -96,7 +99,7 @@ def test_terrain_counts_add_up(tmp_path) -> None:
         profile_max=z + 0.02,
         calls=[],
     )
-    rb.write_terrain(res, tmp_path)
+    rt.write_terrain(res, tmp_path)
     (row,) = _rows(tmp_path / "terrain.csv")
     assert (row["crossed"], row["fell_before_crossing"], row["timeout"], row["fell_after_crossing"]) == (
         "2",
@@ -106,13 +109,13 @@ def test_terrain_counts_add_up(tmp_path) -> None:
     )
     assert row["survival_pct"] == "50.0"
     assert (row["survival_ci95_lo_pct"], row["survival_ci95_hi_pct"]) == ("15.0", "85.0")  # Wilson, 2 of 4
-    line = rb.terrain_table(res).splitlines()[2].split()
+    line = rt.terrain_table(res).splitlines()[2].split()
     assert line[1:8] == ["2/4", "1", "1", "50", "90", "1", "15–85"]
 
 
 def test_wilson_interval_known_values() -> None:
     """Wilson 95 % intervals for 20 trials (the paper's Table 1A sample size)."""
-    lo, hi = rb.wilson_interval(np.array([0, 16, 20]), 20)
+    lo, hi = rt.wilson_interval(np.array([0, 16, 20]), 20)
     np.testing.assert_allclose(lo, [0.0, 58.40, 83.89], atol=0.01)
     np.testing.assert_allclose(hi, [16.11, 91.93, 100.0], atol=0.01)
 
@@ -122,7 +125,7 @@ def test_wilson_interval_known_values() -> None:
 
 def test_terrain_tiny(gait, tmp_path) -> None:
     raw, cfg = gait
-    res = rb.run_terrain(raw, cfg, heights_cm=[0.0, 4.0], trials=2, duration=1.0, seed=3, verbose=False)
+    res = rt.run_terrain(raw, cfg, heights_cm=[0.0, 4.0], trials=2, duration=1.0, seed=3, verbose=False)
     assert res.crossed.shape == res.fell.shape == res.distance.shape == (2, 2)
     assert len(res.calls) == 1 and res.calls[0]["worlds"] == 4  # every trial in one call
     assert not res.crossed.any() and not res.fell.any()  # 1 s: neither fallen nor at x = 31 m
@@ -130,7 +133,7 @@ def test_terrain_tiny(gait, tmp_path) -> None:
     # the rough stretch starts at x = 10 m: within 1 s every world walks on identical flat ground
     np.testing.assert_allclose(res.distance, res.distance[0, 0], atol=1e-4)
     assert np.all(res.profile_max[0] == 0.0) and np.all((res.profile_max[1] > 0) & (res.profile_max[1] <= 0.04 + 1e-6))
-    files = rb.write_terrain(res, tmp_path)
+    files = rt.write_terrain(res, tmp_path)
     assert all(f.is_file() and f.stat().st_size > 0 for f in files)
     rows = _rows(tmp_path / "terrain.csv")
     assert [r["height_cm"] for r in rows] == ["0", "4"] and [r["paper_pct"] for r in rows] == ["100", "80"]
@@ -138,13 +141,13 @@ def test_terrain_tiny(gait, tmp_path) -> None:
     trials = _rows(tmp_path / "terrain_trials.csv")
     assert len(trials) == 4 and [r["seed"] for r in trials] == ["3", "4", "3", "4"]
     assert all(math.isfinite(float(r["x_reached_m"])) for r in trials)
-    assert "±4" in rb.terrain_table(res)
+    assert "±4" in rt.terrain_table(res)
 
 
 @pytest.fixture(scope="module")
 def push_exp(gait):
     raw, cfg = gait
-    return rb.PushExperiment(
+    return rp.PushExperiment(
         raw, cfg, onsets_pct=[20.0], directions=["forward"], post=0.5, t_hs=0.3, period=1.0, verbose=False
     )
 
@@ -169,11 +172,11 @@ def test_push_window_steps(push_exp) -> None:
 
 
 def test_push_bisection_csv(push_exp, tmp_path) -> None:
-    res = rb.bisect_pushes(push_exp, iters=1, max_impulse=4000.0)  # one round: 2000 N·s falls
+    res = rp.bisect_pushes(push_exp, iters=1, max_impulse=4000.0)  # one round: 2000 N·s falls
     assert res.survived_ns[0] == 0.0 and res.failed_ns[0] == 2000.0 and not res.censored[0]
-    files = rb.write_push(res, tmp_path)
+    files = rp.write_push(res, tmp_path)
     assert all(f.is_file() and f.stat().st_size > 0 for f in files)
     rows = _rows(tmp_path / "push.csv")
     assert [(r["onset_pct"], r["direction"], r["paper_Ns"]) for r in rows] == [("20", "forward", "52")]
     assert all(math.isfinite(float(rows[0][k])) for k in ("onset_s", "impulse_Ns", "force_N", "fall_impulse_Ns"))
-    assert "52" in rb.push_table(res)
+    assert "52" in rp.push_table(res)

@@ -19,11 +19,12 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
+from reflexjax import muscle as mus
 from reflexjax.errors import UserError
 from reflexjax.evaluate import TraceRun, device_name, evaluate_raw, evaluation_summary, load_run, run_trace
 from reflexjax.gait import MIN_SWING, Cycle, gait_cycles, heel_strikes
 from reflexjax.progress import Status
-from reflexjax.runfolder import ensure_dir
+from reflexjax.studies.output import output_dir, pyplot, save_figure
 
 if TYPE_CHECKING:
     from reflexjax.config import EvalCfg
@@ -31,7 +32,7 @@ if TYPE_CHECKING:
 N_POINTS = 101  # 0, 1, …, 100 % of the cycle
 PCT = np.linspace(0.0, 100.0, N_POINTS)
 T_FROM = 2.0  # s of start-up transient left out of the averages
-MUSCLES = ("HAB", "HAD", "HFL", "GLU", "HAM", "RF", "VAS", "BFSH", "GAS", "SOL", "TA")
+MUSCLES = mus.NAMES  # spec §2 order (muscle.NAMES)
 LEG_NAMES = ("left", "right")
 
 # --- human reference curves ---------------------------------------------------------------------------------
@@ -272,15 +273,6 @@ def transition_steps(
 # --- figures ------------------------------------------------------------------------------------------------
 
 
-def _plt():
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    return plt
-
-
 def _panel(ax, avg: CycleAverage, key: str, title: str, unit: str, r: Mapping[str, float]) -> None:
     m, s = avg.mean[key], avg.sd[key]
     toe = avg.toe_off_pct
@@ -321,7 +313,7 @@ def _mech_figure(
     leg: int,
     title: str,
 ) -> None:
-    plt = _plt()
+    plt = pyplot()
     nrows = math.ceil(len(panels) / ncols)
     fig, axes = plt.subplots(nrows, ncols, figsize=(3.2 * ncols, 2.6 * nrows + 0.6), squeeze=False)
     flat = axes.ravel()
@@ -344,13 +336,12 @@ def _mech_figure(
     else:
         fig.legend(handles, labels, loc="lower center", ncol=len(handles), fontsize=8, frameon=False)
         fig.tight_layout(rect=(0, 0.07, 1, 1))
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
+    save_figure(fig, path)
 
 
 def _transition_figure(path: Path, trace: Any, steps: Sequence[Mapping[str, float]], switch_time: float) -> None:
     """CoM speed (per step) and trunk heading against time, the steps of each parameter set shaded."""
-    plt = _plt()
+    plt = pyplot()
     t = np.asarray(trace.t, float)
     yaw = np.degrees(np.unwrap(np.asarray(trace.trunk)[:, 2]))
     fig, (a1, a2) = plt.subplots(2, 1, figsize=(9, 5.5), sharex=True)
@@ -376,12 +367,11 @@ def _transition_figure(path: Path, trace: Any, steps: Sequence[Mapping[str, floa
         fontsize=9,
     )
     fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
+    save_figure(fig, path)
 
 
 def _activation_figure(path: Path, avg: CycleAverage, leg: int) -> None:
-    plt = _plt()
+    plt = pyplot()
     members = _membership()
     colors = plt.get_cmap("tab10")
     fig, axes = plt.subplots(3, 4, figsize=(13, 8.2), squeeze=False)
@@ -431,8 +421,7 @@ def _activation_figure(path: Path, avg: CycleAverage, leg: int) -> None:
         fontsize=10,
     )
     fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
+    save_figure(fig, path)
 
 
 # --- the report ---------------------------------------------------------------------------------------------
@@ -468,7 +457,7 @@ def write_report(
     ``evaluation`` is the config's ``[evaluation]`` table: the summary's cost is scored with its cost kind,
     target speed and ``min_distance``, as ``reflexjax evaluate`` scores it.
     """
-    out = _make_dir(out)
+    out = output_dir(out)
     tr = run.trace
     mass = float(run.rollout.mass)
     min_swing = float(run.rollout.cfg.min_swing)
@@ -492,9 +481,6 @@ def write_report(
     _write_markdown(out / "summary.md", run, avg, r, ev, leg, dict(meta or {}), steps)
     files = [out / f for f in names]
     return Report(out=out, files=files, average=avg, r=r, evaluation=ev)
-
-
-_make_dir = ensure_dir  # the output folder, checked writable (one-line UserError)
 
 
 def _write_csv(path: Path, avg: CycleAverage) -> None:
@@ -649,9 +635,9 @@ def demo_params() -> tuple[np.ndarray, Any, str, bool]:
 
 def demo_command(out: str, duration: float) -> int:
     """``reflexjax demo``: evaluate the shipped gait, write summary.json, the report and a video."""
-    from reflexjax.render import RenderUnavailable, render_trace
+    from reflexjax.studies.render import RenderUnavailable, render_trace
 
-    out_dir = _make_dir(out)
+    out_dir = output_dir(out)
     raw, cfg, label, shipped = demo_params()
     if shipped:
         print(f"demo: shipped gait {label}", file=sys.stderr)

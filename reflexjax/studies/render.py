@@ -2,7 +2,7 @@
 
 MuJoCo fixes its OpenGL backend when ``mujoco`` is first imported (``MUJOCO_GL``), and this process has
 already imported it, so every backend attempt runs in a fresh worker process
-(``python -m reflexjax.render _worker JOB``) with ``MUJOCO_GL`` / ``PYOPENGL_PLATFORM`` set. Backends
+(``python -m reflexjax.studies.render _worker JOB``) with ``MUJOCO_GL`` / ``PYOPENGL_PLATFORM`` set. Backends
 are tried in the order ``$MUJOCO_GL`` (when set), ``egl``, ``osmesa``; if none can create a context,
 :class:`RenderUnavailable` says what was tried and which system packages provide the backends.
 """
@@ -167,7 +167,7 @@ def _run_worker(backend: str, job_path: Path, timeout: float) -> tuple[int, str]
         # close_fds=False lets CPython use posix_spawn (no fork of this multithreaded JAX process);
         # its own descriptors are non-inheritable anyway (PEP 446)
         p = subprocess.run(
-            [sys.executable, "-m", "reflexjax.render", "_worker", str(job_path)],
+            [sys.executable, "-m", "reflexjax.studies.render", "_worker", str(job_path)],
             stdin=subprocess.DEVNULL,
             capture_output=True,
             text=True,
@@ -261,5 +261,7 @@ def render_command(params: str, out: str, config: str | None, duration: float | 
 if __name__ == "__main__":
     if len(sys.argv) == 3 and sys.argv[1] == "_worker":
         sys.exit(_worker(sys.argv[2]))
-    print("usage: python -m reflexjax.render _worker JOB.json (internal: use `reflexjax render`)", file=sys.stderr)
+    print(
+        "usage: python -m reflexjax.studies.render _worker JOB.json (internal: use `reflexjax render`)", file=sys.stderr
+    )
     sys.exit(2)
