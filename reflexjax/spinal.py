@@ -28,10 +28,11 @@ import jax.numpy as jnp
 import numpy as np
 from flax import struct
 
+from reflexjax import muscle as mus
 from reflexjax.params import Control
 
 # --- muscle indices (spec §2.2 order; identical to reflexjax.muscle)
-MUSCLES = ("HAB", "HAD", "HFL", "GLU", "HAM", "RF", "VAS", "BFSH", "GAS", "SOL", "TA")
+MUSCLES = mus.NAMES  # spec §2 order (muscle.NAMES)
 HAB, HAD, HFL, GLU, HAM, RF, VAS, BFSH, GAS, SOL, TA = range(11)
 N_MUSCLES = 11
 N_MODULES = 10  #: contrib axis: module Mi at index i - 1
@@ -166,15 +167,15 @@ def spinal_step(
     ctrl: Control,
     aff: Afferent,
     state: SpinalState,
-    m4_wiring: M4Wiring = "paper",
+    m4_wiring: M4Wiring = "sg_code",
     offset: Afferent | None = None,
 ) -> tuple[SpinalState, SpinalOut]:
     """One control step of the spinal layer for both legs (spec §4.2–§4.8).
 
     ``offset`` (an :class:`Afferent`) is added to every afferent signal before use (epidural
-    stimulation hook, §8/§9.22); ``None`` means no offset. ``m4_wiring="sg_code"`` makes row 30
-    (``G_HFL4_HAMc``) act on the contralateral RF (M8) and row 32 (``G_GLU4_RFc``) on the contralateral
-    HAM (M9), as in [SG]'s code (§10.1); ``"paper"`` follows §4.3.
+    stimulation hook, §8/§9.22); ``None`` means no offset. ``m4_wiring="sg_code"`` (the default, as in every
+    config and run) makes row 30 (``G_HFL4_HAMc``) act on the contralateral RF (M8) and row 32
+    (``G_GLU4_RFc``) on the contralateral HAM (M9), as in [SG]'s code (§10.1); ``"paper"`` follows §4.3.
     """
     if m4_wiring not in ("paper", "sg_code"):
         raise ValueError(f"m4_wiring must be 'paper' or 'sg_code', got {m4_wiring!r}")
