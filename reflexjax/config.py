@@ -4,6 +4,9 @@ A config has the sections ``[run]``, ``[body]``, ``[initial]``, ``[controller]``
 ``[optimizer]``; every key has a default (the embedded default is CPU-sized). Unknown keys, wrong
 types, impossible values and missing files raise :class:`~reflexjax.errors.UserError` with one line
 that names the file and the key.
+
+A config may start with ``extends = "other.toml"`` (relative to itself): it then holds the other file's keys
+with its own replacing them, section by section; the other file may extend a third (a cycle is an error).
 """
 
 from __future__ import annotations
@@ -11,6 +14,7 @@ from __future__ import annotations
 import dataclasses
 import difflib
 import math
+import os
 import tomllib
 from pathlib import Path
 from typing import Any
@@ -233,9 +237,10 @@ def _finite(value: int | float, where: str) -> float:
     return x
 
 
-def from_dict(data: dict[str, Any], source: str = "<dict>", base_dir: Path | None = None) -> Config:
-    """Build and validate a :class:`Config` from plain data (e.g. parsed TOML)."""
-    sections: dict[str, Any] = {}
+def check_data(data: dict[str, Any], source: str) -> dict[str, dict[str, Any]]:
+    """The typed sections of plain config data; an unknown section or key, or a wrong type, is a one-line
+    :class:`UserError` that names ``source``."""
+    sections: dict[str, dict[str, Any]] = {}
     for sec, body in data.items():
         if sec not in _SECTION_CLS:
             raise UserError(f"{source}: unknown section [{sec}]{_closest(sec, _SECTION_CLS)}")
@@ -249,7 +254,21 @@ def from_dict(data: dict[str, Any], source: str = "<dict>", base_dir: Path | Non
             if key not in names:
                 raise UserError(f"{source}: unknown key '{key}' in [{sec}]{_closest(key, names)}")
             vals[key] = _typed(value, getattr(defaults, key), f"{source}: [{sec}] {key}")
-        sections[sec] = cls(**vals)
+        sections[sec] = vals
+    return sections
+
+
+def merge(base: dict[str, Any], over: dict[str, Any]) -> dict[str, dict[str, Any]]:
+    """Config data ``base`` with the keys of ``over`` replacing its own, section by section."""
+    merged = {sec: dict(body) for sec, body in base.items()}
+    for sec, body in over.items():
+        merged.setdefault(sec, {}).update(body)
+    return merged
+
+
+def from_dict(data: dict[str, Any], source: str = "<dict>", base_dir: Path | None = None) -> Config:
+    """Build and validate a :class:`Config` from plain data (e.g. parsed TOML)."""
+    sections = {sec: _SECTION_CLS[sec](**vals) for sec, vals in check_data(data, source).items()}
     cfg = Config(**sections, source=source)
     validate(cfg, base_dir)
     return cfg
@@ -457,10 +476,38 @@ def read_toml(p: Path, what: str = "config file") -> dict[str, Any]:
         raise UserError(f"{p}: not a text file") from None
 
 
+# keys whose value is a file path relative to the config that names it
+PATH_KEYS = (("controller", "init_params"), ("schedule", "before"), ("schedule", "after"))
+
+
+def load_data(p: Path, chain: tuple[Path, ...] = ()) -> dict[str, Any]:
+    """The checked data of config file ``p`` with its ``extends`` chain applied: the parent's keys (path
+    relative to ``p``), then ``p``'s own. Relative file paths of a parent are re-based onto ``p``'s folder."""
+    data = read_toml(p, "config file" if not chain else f"{chain[-1]}: extends: file")
+    parent = data.pop("extends", None)
+    own = check_data(data, str(p))
+    if parent is None:
+        return own
+    if not isinstance(parent, str) or not parent:
+        raise UserError(f"{p}: extends must be a config file path (relative to this file), got {_short(parent)}")
+    here = p.resolve()
+    seen = (*chain, here)
+    q = resolve(parent, p.parent)
+    if q.resolve() in seen:
+        names = " -> ".join(str(x) for x in (*seen, q.resolve()))
+        raise UserError(f"{p}: extends cycle: {names}")
+    base = load_data(q, seen)
+    for sec, key in PATH_KEYS:
+        v = base.get(sec, {}).get(key)
+        if isinstance(v, str) and v and v != "default" and not Path(v).is_absolute():
+            base[sec][key] = os.path.relpath(q.parent / v, p.parent)
+    return merge(base, own)
+
+
 def load_config(path: str | Path) -> Config:
-    """Read and validate a TOML config file."""
+    """Read and validate a TOML config file (with its ``extends`` chain, see :func:`load_data`)."""
     p = Path(path)
-    data = read_toml(p)
+    data = load_data(p)
     if not data:
         raise UserError(
             f"{p}: the config is empty; name at least its [optimizer] settings (an empty config "
