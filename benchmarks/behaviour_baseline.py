@@ -1,7 +1,8 @@
 """Evaluate one parameter set on every behaviour of the sweeps in one batched call (issue 6 baseline).
 
     python benchmarks/behaviour_baseline.py experiments/results/walk_1p2/best_params.json \
-        experiments/sweep_flat.toml experiments/sweep_terrain.toml --out experiments/results/behaviour_baseline.json
+        experiments/behaviours/sweep_flat.toml experiments/behaviours/sweep_terrain.toml \
+        --out experiments/results/behaviour_baseline.json
 
 Each run contributes its first scenario (its terrain, initial speed, target); the summary and the run's own
 objective are recorded per behaviour. This is where every behaviour's optimisation starts from.

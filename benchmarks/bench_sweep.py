@@ -1,6 +1,7 @@
 """Sweep vs one-after-another: wall time per generation and compile time on one device (issue 6).
 
-    python benchmarks/bench_sweep.py experiments/sweep_flat.toml --runs walk_0p8,walk_1p8,slope_up_8,slope_down_24 \
+    python benchmarks/bench_sweep.py experiments/behaviours/sweep_flat.toml \
+        --runs walk_0p8,walk_1p8,slope_up_8,slope_down_24 \
         --population 16 --duration 10 --generations 3 --out benchmarks/sweep_bench.json
 
 (a) the runs as one sweep: one batched call per generation over all runs' worlds;

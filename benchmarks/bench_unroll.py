@@ -1,6 +1,6 @@
 """Muscle sub-step loop: rolled (a ``lax.scan`` of 25 iterations inside every control step) vs unrolled.
 
-    python benchmarks/bench_unroll.py experiments/walk_1p2_gpu.toml --batch 64 --duration 2 --unroll 1,25
+    python benchmarks/bench_unroll.py experiments/behaviours/walk_1p2_gpu.toml --batch 64 --duration 2 --unroll 1,25
 
 ``--substeps 5,1`` adds coarser muscle sub-steps as a timing reference (how much of a control step the
 muscle loop costs). Per setting: compile time, then the median of 3 calls of one batched rollout

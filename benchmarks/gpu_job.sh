@@ -1,5 +1,5 @@
 # One device call: bash benchmarks/gpu_job.sh JOB [TIME_LIMIT_S]  (run from the repo root on the GPU machine)
-#   flat | terrain | all   reflexjax sweep experiments/sweep_JOB.toml --time-limit (resumes if its checkpoints
+#   flat | terrain | all   reflexjax sweep experiments/*/sweep_JOB.toml --time-limit (resumes if its checkpoints
 #                          came along); all = every steady behaviour in one sweep (576 worlds per generation)
 #   all+bench              all, then bench
 #   (ONLY=run1,run2 restricts the sweep to those runs, e.g. while others advance on the CPU)
@@ -36,28 +36,28 @@ sweep() {  # works in runs/ (git-ignored, so it survives between calls while the
   res=runs/sweep_$1; resume=""
   [ ! -d $res ] && [ -d experiments/results/sweep_$1 ] && mkdir -p runs && cp -r experiments/results/sweep_$1 $res
   [ -d $res ] && resume="--resume"
-  python -m reflexjax.cli sweep experiments/sweep_$1.toml --out $res --no-finish --time-limit $limit $resume ${ONLY:+--only $ONLY} \
+  python -m reflexjax.cli sweep experiments/*/sweep_$1.toml --out $res --no-finish --time-limit $limit $resume ${ONLY:+--only $ONLY} \
     > $OUT/sweep_$1.json 2> $OUT/sweep_$1.err
   tail -3 $OUT/sweep_$1.err
   tar czf $OUT/sweep_$1.tgz -C runs sweep_$1  # extract with: tar xzf sweep_X.tgz -C experiments/results
 }
 bench() {
-  python benchmarks/bench_sweep.py experiments/sweep_flat.toml --runs walk_0p8,walk_1p8,slope_up_8,slope_down_24 \
+  python benchmarks/bench_sweep.py experiments/behaviours/sweep_flat.toml --runs walk_0p8,walk_1p8,slope_up_8,slope_down_24 \
     --population 16 --duration 10 --generations 3 --out $OUT/sweep_bench.json 2> $OUT/bench.err | tail -5
 }
 unroll() {
-  timeout 240 python benchmarks/bench_unroll.py experiments/walk_1p2_gpu.toml --batch 64 --duration 2 --unroll 1,25 \
+  timeout 240 python benchmarks/bench_unroll.py experiments/behaviours/walk_1p2_gpu.toml --batch 64 --duration 2 --unroll 1,25 \
     --substeps 5,1 --out $OUT/unroll.json 2> $OUT/unroll.err | grep -v warp
 }
 split() {  # stage A gets A_LIMIT s (default 2/3 of the limit); 60 s stay for stage B's final selection
   t0=$SECONDS
-  python -m reflexjax.cli sweep experiments/sweep_split.toml --resume --time-limit ${A_LIMIT:-$((limit * 2 / 3))} \
+  python -m reflexjax.cli sweep experiments/studies/sweep_split.toml --resume --time-limit ${A_LIMIT:-$((limit * 2 / 3))} \
     > $OUT/split_a.json 2> $OUT/split_a.err
   grep -v warp $OUT/split_a.err | tail -3
   tar czf $OUT/split.tgz runs/sweep_split 2>/dev/null  # extract at the repo root: tar xzf split.tgz
   python benchmarks/split_pick.py runs/sweep_split runs/split_a > $OUT/split_pick.txt; cat $OUT/split_pick.txt
   if [ -f runs/split_a/best_params.json ] && [ $((limit - SECONDS + t0 - 60)) -gt 30 ]; then
-    python -m reflexjax.cli sweep experiments/sweep_split_b.toml --resume --time-limit $((limit - SECONDS + t0 - 60)) \
+    python -m reflexjax.cli sweep experiments/studies/sweep_split_b.toml --resume --time-limit $((limit - SECONDS + t0 - 60)) \
       > $OUT/split_b.json 2> $OUT/split_b.err
     grep -v warp $OUT/split_b.err | tail -3
   fi
@@ -65,7 +65,7 @@ split() {  # stage A gets A_LIMIT s (default 2/3 of the limit); 60 s stay for st
 }
 split_b() {
   mkdir -p runs/split_a && cp experiments/results/split_gpu/sweep_split/split_a_p64/best_params.json runs/split_a/
-  python -m reflexjax.cli sweep experiments/sweep_split_b.toml --no-finish --resume --time-limit $limit \
+  python -m reflexjax.cli sweep experiments/studies/sweep_split_b.toml --no-finish --resume --time-limit $limit \
     > $OUT/split_b.json 2> $OUT/split_b.err
   grep -v warp $OUT/split_b.err | tail -4
   tar czf $OUT/split_b.tgz runs/sweep_split_b
@@ -81,7 +81,7 @@ det() {
 }
 rough() {  # resumes from the committed experiments/results/sweep_rough unless runs/sweep_rough came along
   [ ! -d runs/sweep_rough ] && [ -d experiments/results/sweep_rough ] && mkdir -p runs && cp -r experiments/results/sweep_rough runs/
-  python -m reflexjax.cli sweep experiments/sweep_rough.toml --no-finish --time-limit $limit --resume \
+  python -m reflexjax.cli sweep experiments/studies/sweep_rough.toml --no-finish --time-limit $limit --resume \
     > $OUT/sweep_rough.json 2> $OUT/sweep_rough.err
   grep -v warp $OUT/sweep_rough.err | tail -4
   tar czf $OUT/sweep_rough.tgz runs/sweep_rough  # extract at the repo root

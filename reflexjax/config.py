@@ -485,7 +485,8 @@ def load_data(p: Path, chain: tuple[Path, ...] = ()) -> dict[str, Any]:
     relative to ``p``), then ``p``'s own. Relative file paths of a parent are re-based onto ``p``'s folder."""
     data = read_toml(p, "config file" if not chain else f"{chain[-1]}: extends: file")
     parent = data.pop("extends", None)
-    own = check_data(data, str(p))
+    check_data(data, str(p))  # an unknown key or a wrong type names the file that holds it
+    own = {sec: dict(body) for sec, body in data.items()}
     if parent is None:
         return own
     if not isinstance(parent, str) or not parent:

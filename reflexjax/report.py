@@ -854,7 +854,7 @@ PUBLIC_LABEL = "public starting vector param_02cm (reflexjax/data/param_02cm.jso
 
 
 def demo_params() -> tuple[np.ndarray, Any, str, bool]:
-    """(raw, config, label, shipped): the shipped gait with its run's config (``experiments/walk_1p2.toml``
+    """(raw, config, label, shipped): the shipped gait with its run's config (``experiments/shipped/walk_1p2.toml``
     if the run recorded none) if present, else the public starting vector with the default config."""
     from reflexjax import params as prm
     from reflexjax.config import Config, load_config

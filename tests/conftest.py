@@ -34,7 +34,7 @@ def body3d():
 def smoke_cfg():
     from reflexjax.config import load_config
 
-    return load_config(ROOT / "experiments" / "smoke.toml")
+    return load_config(ROOT / "experiments" / "smoke" / "smoke.toml")
 
 
 @pytest.fixture(scope="session")

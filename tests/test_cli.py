@@ -74,7 +74,7 @@ def test_params_check_accepts_shipped(tmp_path):
 def test_evaluate_json(tmp_path, root):
     path = tmp_path / "p.json"
     prm.save_json(path, prm.default_raw())
-    r = run_cli("evaluate", str(path), "--config", str(root / "experiments" / "smoke.toml"), "--json")
+    r = run_cli("evaluate", str(path), "--config", str(root / "experiments" / "smoke" / "smoke.toml"), "--json")
     assert r.returncode == 0, r.stderr
     res = json.loads(r.stdout)
     for key in (

@@ -17,13 +17,15 @@ def _write(path: Path, text: str) -> Path:
 
 
 def test_child_overrides_parent_and_chains(tmp_path):
-    _write(tmp_path / "base.toml", "[optimizer]\npopulation = 8\ngenerations = 3\n[evaluation]\nduration = 2.0\n")
+    base = "[optimizer]\npopulation = 8\ngenerations = 3\n[evaluation]\nduration = 2.0\n"
+    base += '[terrain]\nkind = "obstacles"\nobstacle_x = [4.0]\nobstacle_height = [0.1]\nobstacle_length = [0.1]\n'
+    _write(tmp_path / "base.toml", base)
     _write(tmp_path / "mid.toml", 'extends = "base.toml"\n[optimizer]\ngenerations = 5\n')
     leaf = _write(tmp_path / "sub" / "leaf.toml", 'extends = "../mid.toml"\n[evaluation]\nv_tgt = 1.0\n')
     cfg = load_config(leaf)
     assert (cfg.optimizer.population, cfg.optimizer.generations) == (8, 5)
     assert (cfg.evaluation.duration, cfg.evaluation.v_tgt) == (2.0, 1.0)
-    assert cfg.source == str(leaf)
+    assert cfg.terrain.obstacle_x == (4.0,) and cfg.source == str(leaf)
 
 
 def test_parent_paths_resolve_from_the_parent(tmp_path):

@@ -154,9 +154,9 @@ def test_missing_config_file(tmp_path):
 
 
 def test_cli_optimize_smoke_end_to_end(tmp_path, root):
-    """`reflexjax optimize experiments/smoke.toml` as a user runs it (compiles hit the persistent cache)."""
+    """`reflexjax optimize experiments/smoke/smoke.toml` as a user runs it (compiles hit the persistent cache)."""
     out = tmp_path / "cli"
-    r = run_cli("optimize", str(root / "experiments" / "smoke.toml"), "--out", str(out))
+    r = run_cli("optimize", str(root / "experiments" / "smoke" / "smoke.toml"), "--out", str(out))
     assert r.returncode == 0, r.stderr[-2000:]
     assert (out / "best_params.json").is_file() and (out / "summary.json").is_file()
     assert len((out / "log.jsonl").read_text().splitlines()) == 2

@@ -22,7 +22,7 @@ from reflexjax import params as prm
 from reflexjax import runfolder as rf
 from reflexjax.errors import UserError
 
-SMOKE = ROOT / "experiments" / "smoke.toml"
+SMOKE = ROOT / "experiments" / "smoke" / "smoke.toml"
 #: log and summary fields that hold wall-clock times (they differ between runs by nature)
 TIMING = {"wall_s", "steps_per_s", "wall_time_s"}
 
@@ -77,7 +77,7 @@ def _popen(*args: str) -> subprocess.Popen:
 
 @pytest.fixture(scope="module")
 def reference(smoke_cfg, smoke_rollout, tmp_path_factory):
-    """An uninterrupted smoke run (2 generations, as `reflexjax optimize experiments/smoke.toml` runs it), its
+    """An uninterrupted smoke run (2 generations, as `reflexjax optimize experiments/smoke/smoke.toml` runs it), its
     wall time, and its Optimizer (whose compiled generation later tests reuse by pointing ``out`` elsewhere)."""
     from reflexjax.optimize import Optimizer
 
@@ -371,8 +371,8 @@ def test_bad_parameter_files(tmp_path, case):
     [
         (("evaluate", "P", "--duration", "inf"), "--duration"),
         (("evaluate", "P", "--duration", "1e9"), "(0, 3600]"),
-        (("sweep", str(ROOT / "experiments" / "smoke_sweep.toml"), "--generations", "0"), "--generations"),
-        (("sweep", str(ROOT / "experiments" / "smoke_sweep.toml"), "--time-limit", "-1"), "--time-limit"),
+        (("sweep", str(ROOT / "experiments" / "smoke" / "smoke_sweep.toml"), "--generations", "0"), "--generations"),
+        (("sweep", str(ROOT / "experiments" / "smoke" / "smoke_sweep.toml"), "--time-limit", "-1"), "--time-limit"),
         (("optimize", str(SMOKE), "--generations", "0"), "generations"),
         (("optimize",), "the following arguments are required: config"),
         (("optimize", str(SMOKE), "--generations", "two"), "invalid int value"),

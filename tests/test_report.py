@@ -22,7 +22,7 @@ PNG_MAGIC = b"\x89PNG\r\n\x1a\n"
 def traced(root: Path, smoke_cfg):
     """One traced 1 s rollout of the public vector (compiled once, reused by every command below)."""
     run = report.run_trace(smoke_cfg, prm.default_raw(), DURATION, status=report.Status(quiet=True))
-    return root / "experiments" / "smoke.toml", run
+    return root / "experiments" / "smoke" / "smoke.toml", run
 
 
 @pytest.fixture(scope="module")

@@ -11,7 +11,7 @@ from conftest import ROOT, call_cli
 from reflexjax.errors import UserError
 from reflexjax.sweep import Sweep, load_sweep
 
-EXP = ROOT / "experiments"
+EXP = ROOT / "experiments" / "smoke"
 
 
 def _sweep_file(tmp_path, extra_run: str = "", head: str = "") -> str:

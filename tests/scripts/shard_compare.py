@@ -19,7 +19,7 @@ from reflexjax.optimize import Optimizer
 
 n = int(sys.argv[1])
 root = Path(__file__).resolve().parents[2]
-cfg = load_config(root / "experiments" / "smoke_terrain.toml")
+cfg = load_config(root / "experiments" / "smoke" / "smoke_terrain.toml")
 cfg = override(cfg, "optimizer", population=6)  # 6 worlds on 4 devices: exercises the padding
 # 20 steps: long enough for contacts and reflexes, short enough that float rounding has not been amplified
 # by the chaotic gait (after 0.5 s energies differ by ~1 %, after 0.2 s by 2e-4; docs/scaling.md)
