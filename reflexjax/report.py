@@ -848,23 +848,30 @@ def repo_root() -> Path:
     return Path(__file__).resolve().parent.parent
 
 
-SHIPPED_GAIT = Path("experiments") / "results" / "walk_1p2" / "best_params.json"
-SHIPPED_CONFIG = Path("experiments") / "walk_1p2.toml"
+SHIPPED_GAIT = "reflexjax/data/walk_1p2.json"  # package data: experiments/results/walk_1p2/best_params.json
+SHIPPED_CONFIG = Path("experiments") / "shipped" / "walk_1p2.toml"
 PUBLIC_LABEL = "public starting vector param_02cm (reflexjax/data/param_02cm.json)"
 
 
+def shipped_gait() -> Path:
+    """The shipped gait's parameter file, installed with the package (``reflexjax/data/walk_1p2.json``)."""
+    from importlib import resources
+
+    return Path(str(resources.files("reflexjax") / "data" / "walk_1p2.json"))
+
+
 def demo_params() -> tuple[np.ndarray, Any, str, bool]:
-    """(raw, config, label, shipped): the shipped gait with its run's config (``experiments/shipped/walk_1p2.toml``
-    if the run recorded none) if present, else the public starting vector with the default config."""
+    """(raw, config, label, shipped): the shipped gait with the config its run recorded (``meta.config``; else
+    ``experiments/shipped/walk_1p2.toml`` of a checkout) if present, else the public starting vector with the
+    default config."""
     from reflexjax import params as prm
     from reflexjax.config import Config, load_config
 
-    root = repo_root()
-    gait = root / SHIPPED_GAIT
+    gait = shipped_gait()
     if gait.is_file():
-        raw, cfg, _ = load_source(gait.parent, None)
-        if cfg.source == Config().source and (root / SHIPPED_CONFIG).is_file():  # the run recorded none
-            cfg = load_config(root / SHIPPED_CONFIG)
+        raw, cfg, _ = load_source(gait, None)
+        if cfg.source == Config().source and (repo_root() / SHIPPED_CONFIG).is_file():  # the run recorded none
+            cfg = load_config(repo_root() / SHIPPED_CONFIG)
         return raw, cfg, str(gait), True
     return prm.default_raw(), Config(), PUBLIC_LABEL, False
 

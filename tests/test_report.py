@@ -211,3 +211,12 @@ def test_report_scores_with_the_config_evaluation(traced, tmp_path: Path, smoke_
     far = report.write_report(tmp_path / "far", run, dataclasses.replace(smoke_cfg.evaluation, min_distance=50.0))
     assert plain.evaluation["cost_branch"] != "fell"
     assert far.evaluation["cost_branch"] == "fell" and far.evaluation["cost"] > plain.evaluation["cost"]
+
+
+def test_shipped_gait_is_package_data(root: Path):
+    """`reflexjax demo` reads the shipped gait from the package (an installed wheel has no experiments/)."""
+    gait = report.shipped_gait()
+    assert gait.is_file() and gait.parent.parent == Path(report.__file__).resolve().parent
+    assert gait.read_bytes() == (root / "experiments" / "results" / "walk_1p2" / "best_params.json").read_bytes()
+    raw, cfg, label, shipped = report.demo_params()
+    assert shipped and label == str(gait) and raw.shape == (82,) and cfg.body.muscle_substeps == 25
