@@ -113,6 +113,8 @@ def _distributed(a: argparse.Namespace) -> None:
 def _interrupted(res: dict, where: str) -> None:
     """The closing line of an optimisation that a signal stopped."""
     sig = res.get("signal") or res.get("stopped_by")
+    if sig is None and "time_limit_s" in res:
+        sig = f"the time limit ({res['time_limit_s']:g} s)"
     if sig is None:
         return
     at = f" at generation {res['interrupted_at']}" if "interrupted_at" in res else ""
@@ -139,15 +141,23 @@ def _cmd_optimize(a: argparse.Namespace) -> int:
     if a.devices is not None:
         cfg = override(cfg, "run", devices=a.devices)
     out = Path(a.out) if a.out else Path("runs") / cfg.run.name
+    _check_time_limit(a.time_limit)
     lk = rf.claim(output_dir(out), resume=a.resume, overwrite=a.overwrite)  # before anything is built
     try:
         opt = Optimizer(cfg, out)
-        res = opt.run(resume=a.resume, finish=not a.no_finish)
+        res = opt.run(resume=a.resume, finish=not a.no_finish, time_limit=a.time_limit)
     finally:
         lk.release()
     print(json.dumps(res, indent=2))
     _interrupted(res, _command_line())
-    return 130 if "signal" in res else 0  # stopped by SIGINT / SIGTERM, checkpointed
+    return 130 if "signal" in res else 0  # stopped by SIGINT / SIGTERM, checkpointed (a time limit: 0)
+
+
+def _check_time_limit(limit: float | None) -> None:
+    if limit is not None and not (math.isfinite(limit) and limit > 0):
+        from reflexjax.errors import UserError
+
+        raise UserError(f"--time-limit must be a positive number of seconds, got {limit}")
 
 
 def _exclusive(a: argparse.Namespace) -> None:
@@ -185,10 +195,7 @@ def _cmd_sweep(a: argparse.Namespace) -> int:
 
             raise UserError(f"{a.sweep}: --only names unknown runs {sorted(unknown)}")
         runs = [r for r in runs if r.name in keep]
-    if a.time_limit is not None and not (math.isfinite(a.time_limit) and a.time_limit > 0):
-        from reflexjax.errors import UserError
-
-        raise UserError(f"--time-limit must be a positive number of seconds, got {a.time_limit}")
+    _check_time_limit(a.time_limit)
     from reflexjax.sweep import claim_folders
 
     out = Path(a.out) if a.out else out
@@ -292,6 +299,7 @@ def build_parser() -> argparse.ArgumentParser:
     q.add_argument("--resume", action="store_true", help="continue the run in --out from its last checkpoint")
     q.add_argument("--overwrite", action="store_true", help="start over: move an old run in --out aside to OUT.old-K")
     q.add_argument("--no-finish", action="store_true", help="skip the final single-world selection (resume later)")
+    q.add_argument("--time-limit", type=float, help="stop (checkpointed) after this many seconds; resume with --resume")
     _add_dist_args(q)
     q.set_defaults(fn=_cmd_optimize)
     q = sub.add_parser("sweep", help="optimise several runs together, one batched call per generation")

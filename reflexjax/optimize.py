@@ -503,13 +503,19 @@ class Optimizer:
         stop_after: int | None = None,
         finish: bool = True,
         overwrite: bool = False,
+        time_limit: float | None = None,
     ) -> dict[str, Any]:
         """Run (or resume) the optimisation; returns the summary dict. ``stop_after`` interrupts after
         that many generations of this call (tests use it to simulate a crash); ``finish=False`` skips the
         final selection (run it later with ``--resume``); ``overwrite`` moves an old run in the folder aside.
 
-        SIGINT / SIGTERM (:class:`StopRequest`) stop after the current generation with a checkpoint, or
-        between two candidates of the final selection, which then waits for ``--resume``."""
+        ``time_limit`` (s, from this call's start) stops after the first generation that ends past it, with a
+        checkpoint (as the sweep's); continue with ``resume=True``. A run whose last generation ends past the
+        limit still makes its final selection. SIGINT / SIGTERM (:class:`StopRequest`) stop after the current
+        generation with a checkpoint, or between two candidates of the final selection, which then waits for
+        ``--resume``."""
+        t_start = time.perf_counter()
+        out_of_time = False
         total = generations if generations is not None else self.cfg.optimizer.generations
         check_memory(
             self.rollout,
@@ -537,6 +543,11 @@ class Optimizer:
                             break
                         if stop_after is not None and done_here >= stop_after:
                             break
+                        if time_limit is not None and time.perf_counter() - t_start > time_limit:
+                            if not self.done(host, total):
+                                self.save_checkpoint(host, state)
+                                out_of_time = True
+                                break
                 finally:
                     bar.close()
                 if stop.signal is None and self.done(host, total):
@@ -553,6 +564,8 @@ class Optimizer:
             if self.done(host, total):
                 out["final_selection"] = "pending"
             return out
+        if out_of_time:  # checkpointed
+            return {"interrupted_at": host["generation"], "time_limit_s": time_limit}
         return {"interrupted_at": host["generation"]}
 
     def release(self) -> None:

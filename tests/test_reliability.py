@@ -374,6 +374,8 @@ def test_bad_parameter_files(tmp_path, case):
         (("sweep", str(ROOT / "experiments" / "smoke" / "smoke_sweep.toml"), "--generations", "0"), "--generations"),
         (("sweep", str(ROOT / "experiments" / "smoke" / "smoke_sweep.toml"), "--time-limit", "-1"), "--time-limit"),
         (("optimize", str(SMOKE), "--generations", "0"), "generations"),
+        (("optimize", str(SMOKE), "--time-limit", "0"), "--time-limit"),
+        (("optimize", str(SMOKE), "--time-limit", "nan"), "--time-limit"),
         (("optimize",), "the following arguments are required: config"),
         (("optimize", str(SMOKE), "--generations", "two"), "invalid int value"),
         (("frobnicate",), "invalid choice"),
@@ -537,3 +539,23 @@ def test_sweep_overwrite_moves_each_old_run_aside(tmp_path, smoke_cfg):
         claim_folders(runs, tmp_path / "out")
     claim_folders(runs, tmp_path / "out", overwrite=True).release()
     assert (tmp_path / "out" / "a.old-1" / "log.jsonl").is_file() and rf.run_files(tmp_path / "out" / "a") == []
+
+
+# -- time limit ------------------------------------------------------------------------------------------------
+def test_time_limit_checkpoints_and_resume_gives_the_uninterrupted_result(reference, tmp_path, smoke_rollout):
+    """``optimize --time-limit``: past the limit the run stops after the current generation with a checkpoint (even
+    between two ``checkpoint_every`` checkpoints); ``--resume`` then ends with the uninterrupted run's result."""
+    from reflexjax.config import override
+
+    cfg = override(reference[2].cfg, "optimizer", checkpoint_every=5)
+    out = tmp_path / "run"
+    opt = _optimizer(cfg, out, smoke_rollout)
+    res = opt.run(progress=False, time_limit=1e-6)
+    assert res == {"interrupted_at": 1, "time_limit_s": 1e-6}
+    assert (out / "checkpoints" / "gen_000001").is_dir() and len(_log(out)) == 1
+    assert not (out / "best_params.json").exists()
+    res = opt.run(resume=True, progress=False, time_limit=3600.0)  # the same compiled generation
+    assert res["generations"] == 2
+    assert _log(out) == _log(reference[0])
+    best = json.loads((out / "best_params.json").read_text())["params"]
+    assert best == json.loads((reference[0] / "best_params.json").read_text())["params"]
