@@ -11,8 +11,6 @@ from __future__ import annotations
 import dataclasses
 import json
 import os
-import re
-import shutil
 import signal
 import sys
 import threading
@@ -27,9 +25,11 @@ import numpy as np
 import optax
 from evosax.algorithms import CMA_ES, Open_ES, Sep_CMA_ES
 
+from reflexjax import checkpoint as ckpt
 from reflexjax import params as prm
 from reflexjax import runfolder as rf
 from reflexjax import scenario as scn_mod
+from reflexjax.checkpoint import CKPT_DIR, DamagedCheckpoint
 from reflexjax.config import Config, init_params_path, schedule_paths
 from reflexjax.cost import C0, cost_for
 from reflexjax.errors import UserError
@@ -37,18 +37,6 @@ from reflexjax.evaluate import build_rollout, device_name, evaluate_raw, evaluat
 from reflexjax.rollout import Rollout, Summary
 
 LOG_NAME = "log.jsonl"
-CKPT_DIR = "checkpoints"
-_CKPT_RE = re.compile(r"gen_(\d{6,})")  # a complete checkpoint's folder name (not .tmp / .del / .damaged)
-#: host-record keys every checkpoint has, with their types
-_HOST_KEYS = {
-    "generation": int,
-    "restart": int,
-    "population": int,
-    "gen_in_restart": int,
-    "best_cost": (int, float),
-    "best_params": list,
-    "wall_s": (int, float),
-}
 
 
 def initial_raw(cfg: Config) -> np.ndarray:
@@ -247,89 +235,26 @@ class Optimizer:
         return self.out / CKPT_DIR
 
     def save_checkpoint(self, host: dict[str, Any], state) -> None:
-        """Write ``checkpoints/gen_G`` atomically (a ``.tmp`` folder, then rename) and keep the last two; a
-        failure (full disk, read-only) is one line and leaves the previous checkpoints intact."""
-        import orbax.checkpoint as ocp
-
-        d = self._ckpt_path()
-        g = host["generation"]
-        target = (d / f"gen_{g:06d}").resolve()
-        tmp = target.with_name(target.name + ".tmp")
-        quiet = _Quiet()
-        try:
-            d.mkdir(parents=True, exist_ok=True)
-            for junk in [*d.glob("gen_*.tmp"), *d.glob("gen_*.del")]:  # left by a crash
-                shutil.rmtree(junk, ignore_errors=True)
-            with quiet:
-                ckptr = ocp.StandardCheckpointer()
-                ckptr.save(tmp / "state", jax.tree.map(np.asarray, state))
-                ckptr.wait_until_finished()
-            (tmp / "host.json").write_text(json.dumps(host))
-            if target.exists():  # the same generation saved again (a resumed run): swap, never a gap
-                target.rename(target.with_name(target.name + ".del"))
-            tmp.rename(target)
-        except Exception as err:  # noqa: BLE001 - orbax wraps OSError in its own types
-            quiet.keep()  # orbax's background threads go on reporting the failure: not on the user's terminal
-            shutil.rmtree(tmp, ignore_errors=True)
-            last = self.latest_checkpoint()
-            keep = f"the checkpoint of generation {int(last.name[4:])} is intact" if last else "no checkpoint yet"
-            raise rf.FolderError(
-                f"{d}: cannot write the checkpoint of generation {g} ({_io_reason(err)}); "
-                f"{keep}; fix that and continue with --resume"
-            ) from None
-        for old in self._checkpoint_dirs()[2:]:  # keep the last two
-            gone = old.with_name(old.name + ".del")
-            try:
-                old.rename(gone)
-            except OSError:
-                continue
-            shutil.rmtree(gone, ignore_errors=True)
+        """Write ``checkpoints/gen_G`` atomically and keep the last two (:func:`reflexjax.checkpoint.save`)."""
+        ckpt.save(self.out, host, state)
 
     def _checkpoint_dirs(self) -> list[Path]:
         """Complete checkpoint folders, newest first (whether intact is checked on loading)."""
-        d = self._ckpt_path()
-        if not d.is_dir():
-            return []
-        return sorted(
-            (p for p in d.iterdir() if _CKPT_RE.fullmatch(p.name) and p.is_dir()),
-            key=lambda p: int(p.name[4:]),
-            reverse=True,
-        )
+        return ckpt.folders(self.out)
 
     def latest_checkpoint(self) -> Path | None:
-        cands = [p for p in self._checkpoint_dirs() if (p / "host.json").is_file()]
-        return cands[0] if cands else None
+        return ckpt.latest(self.out)
 
     def read_host(self, path: Path) -> dict[str, Any]:
         """The host record of checkpoint ``path``; raises :class:`DamagedCheckpoint` if it is not whole."""
-        try:
-            host = json.loads((path / "host.json").read_text())
-        except (OSError, UnicodeDecodeError, ValueError, RecursionError) as err:
-            raise DamagedCheckpoint(f"host.json: {_io_reason(err)}") from None
-        if not isinstance(host, dict):
-            raise DamagedCheckpoint("host.json is not an object")
-        for k, t in _HOST_KEYS.items():
-            if not isinstance(host.get(k), t) or isinstance(host.get(k), bool):
-                raise DamagedCheckpoint(f"host.json lacks a valid {k!r}")
-        if host["generation"] != int(path.name[4:]):
-            raise DamagedCheckpoint(f"host.json is of generation {host['generation']}")
-        return host
+        return ckpt.read_host(path)
 
     def load_checkpoint(self, path: Path, host: dict[str, Any] | None = None):
         """(host record, strategy state) of checkpoint ``path``; raises :class:`DamagedCheckpoint`."""
-        import orbax.checkpoint as ocp
-
         host = self.read_host(path) if host is None else host
         if host["population"] < 2:
             raise DamagedCheckpoint(f"host.json has population {host['population']}")
-        like = self.init_state(host["population"], host["restart"], self.x0)
-        abstract = jax.tree.map(lambda a: jax.ShapeDtypeStruct(np.shape(a), np.asarray(a).dtype), like)
-        try:
-            state = ocp.StandardCheckpointer().restore(path.resolve() / "state", abstract)
-        except Exception as err:  # noqa: BLE001 - orbax/tensorstore raise many types for a damaged file
-            raise DamagedCheckpoint(f"state: {_io_reason(err)}") from None
-        state = jax.tree.map(jnp.asarray, state)
-        return host, state
+        return host, ckpt.restore_state(path, self.init_state(host["population"], host["restart"], self.x0))
 
     def settings(self) -> dict[str, Any]:
         """What fixes a run's samples: population, seed, strategy and search dimensions (resume checks them)."""
@@ -763,39 +688,8 @@ _NOT_OBJECTIVE = {"run", "optimizer"}
 _NOT_OBJECTIVE_KEYS = {("controller", "init_params"), ("body", "muscle_unroll")}
 
 
-class _Quiet:
-    """Silence orbax's own reports (absl log records, exceptions of its background threads) while it saves;
-    :meth:`keep` leaves them silenced after a failed save, which the caller reports in one line."""
-
-    def __init__(self) -> None:
-        self._kept = False
-
-    def __enter__(self) -> _Quiet:
-        import logging
-
-        self._log = logging.getLogger("absl")
-        self._level = self._log.level
-        self._log.setLevel(logging.CRITICAL)
-        self._hooks = (sys.unraisablehook, threading.excepthook)
-        sys.unraisablehook = lambda *_: None
-        threading.excepthook = lambda *_: None
-        return self
-
-    def __exit__(self, exc_type, *_: Any) -> None:
-        if exc_type is None and not self._kept:
-            self._log.setLevel(self._level)
-            sys.unraisablehook, threading.excepthook = self._hooks
-
-    def keep(self) -> None:
-        self._kept = True
-
-
 class Interrupted(Exception):
     """A stop request ended the final selection early (the run resumes it with ``--resume``)."""
-
-
-class DamagedCheckpoint(Exception):
-    """A checkpoint folder that cannot be read back whole."""
 
 
 def _say(text: str) -> None:
@@ -907,28 +801,6 @@ def setting_changes(old_config: Path, new: dict[str, Any]) -> dict[str, tuple[An
         if isinstance(a, dict) and isinstance(b, dict) and key in a and a.get(key) != b.get(key):
             out[f"{sec}.{key}"] = (a.get(key), b.get(key))
     return out
-
-
-def _io_reason(err: BaseException) -> str:
-    """The OS error behind ``err`` (orbax and tensorstore wrap it), in a few words."""
-    seen = err
-    for _ in range(8):
-        if isinstance(seen, OSError):
-            return rf.reason(seen)
-        nxt = seen.__cause__ or seen.__context__
-        if nxt is None:
-            break
-        seen = nxt
-    text = str(err).splitlines()[0] if str(err) else type(err).__name__
-    for needle, why in (
-        ("No space left", "the disk is full"),
-        ("Read-only file system", "read-only file system"),
-        ("Disk quota", "the disk quota is exhausted"),
-        ("name too long", "file name too long"),
-    ):
-        if needle in str(err):
-            return why
-    return text[:200]
 
 
 #: bytes a world needs per byte of its state during a rollout (XLA's temporaries; measured ≈ 2.5–4.5 on CPU)

@@ -19,7 +19,7 @@ LAYERS: dict[str, tuple[str, ...]] = {
     "rollout": ("rollout", "cost"),
     "evaluation": ("evaluate",),
     "studies": ("report", "render", "analysis", "robustness", "studies"),
-    "optimiser": ("optimize", "sweep"),
+    "optimiser": ("checkpoint", "optimize", "sweep"),
     "command line": ("cli",),
 }
 #: modules that must never import the optimiser (they sit below it)
