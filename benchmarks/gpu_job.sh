@@ -26,10 +26,9 @@
 #                          PARAMS:NAME in $ROBUST (default the shipped gait), into $OUT/robust.tgz (NAME/...)
 #   robust_par             the same with the four commands of each gait side by side (shorter device time)
 #   paper                  benchmarks/bench_contact.py (paper ground vs MuJoCo contact at batches 16, 256, 4096; at most
-#                          BENCH_LIMIT s), then the paper-ground gait (optimize experiments/walk_1p2_paper.toml,
-#                          resumes from runs/walk_1p2_paper) until the limit, then, once that gait
-#                          exists, its rough stage (rough_ramp_paper.toml); tar xzf walk_1p2_paper.tgz (rough_ramp_paper.tgz)
-#                          at the repo root
+#                          BENCH_LIMIT s), then the paper-ground rough-terrain gait (optimize
+#                          experiments/rough_ramp_paper.toml from the steady paper-ground gait, resumes from
+#                          runs/rough_ramp_paper) until the limit; tar xzf rough_ramp_paper.tgz at the repo root
 # Results are tarred into $OUT (the device returns files at most two folders deep).
 source benchmarks/gpu_setup.sh || exit 1
 # (not --xla_gpu_deterministic_ops: its cost on MJX scatters was not measured; GPU resume is then not bitwise)
@@ -118,19 +117,11 @@ paper() {
   timeout ${BENCH_LIMIT:-240} python benchmarks/bench_contact.py --batches ${BATCHES:-16,256,4096} --steps 400 --repeats 3 \
     --out $OUT/contact_bench.json > $OUT/contact_bench.md 2> $OUT/contact_bench.err
   cat $OUT/contact_bench.md
-  r=runs/walk_1p2_paper; resume=""; [ -d $r/checkpoints ] && resume="--resume"
-  timeout -s TERM -k 40 $((limit - SECONDS)) python -m reflexjax.cli optimize experiments/walk_1p2_paper.toml --out $r \
-    $resume > $OUT/paper_opt.json 2> $OUT/paper_opt.err
-  echo "optimize rc=$?"; grep -v warp $OUT/paper_opt.err | tail -3
-  tar czf $OUT/walk_1p2_paper.tgz runs/walk_1p2_paper
-  left=$((limit - SECONDS - 30))
-  if [ -f $r/best_params.json ] && [ $left -gt 150 ]; then  # the gait is there: its rough-terrain stage next
-    q=runs/rough_ramp_paper; resume=""; [ -d $q/checkpoints ] && resume="--resume"
-    timeout -s TERM -k 40 $left python -m reflexjax.cli optimize experiments/rough_ramp_paper.toml --out $q \
-      $resume > $OUT/rough_opt.json 2> $OUT/rough_opt.err
-    echo "rough optimize rc=$?"; grep -v warp $OUT/rough_opt.err | tail -3
-    tar czf $OUT/rough_ramp_paper.tgz runs/rough_ramp_paper
-  fi
+  q=runs/rough_ramp_paper; resume=""; [ -d $q/checkpoints ] && resume="--resume"
+  timeout -s TERM -k 40 $((limit - SECONDS)) python -m reflexjax.cli optimize experiments/rough_ramp_paper.toml --out $q \
+    $resume > $OUT/rough_opt.json 2> $OUT/rough_opt.err
+  echo "rough optimize rc=$?"; grep -v warp $OUT/rough_opt.err | tail -3
+  tar czf $OUT/rough_ramp_paper.tgz runs/rough_ramp_paper
 }
 case $job in
   flat|terrain|all|ramp|m6) sweep $job ;;
