@@ -90,7 +90,7 @@ def main() -> None:
 
 def _time_sweep(sw: Sweep) -> list[float]:
     hosts_states = [o.start(False) for o in sw.opts]
-    active = tuple((i, h["population"]) for i, (h, _) in enumerate(hosts_states))
+    active = tuple((i, h.population) for i, (h, _) in enumerate(hosts_states))
     fn = sw._gen(active)
     states = tuple(s for _, s in hosts_states)
     walls = []
@@ -105,7 +105,7 @@ def _time_sweep(sw: Sweep) -> list[float]:
 
 def _time_single(opt: Optimizer, gens: int) -> list[float]:
     host, state = opt.start(False)
-    _, _, gen = opt.gen_fn(host["population"])
+    _, _, gen = opt.gen_fn(host.population)
     walls = []
     for g in range(gens):
         t0 = time.perf_counter()

@@ -1,12 +1,14 @@
-"""A run's checkpoints on disk: ``RUN/checkpoints/gen_G/`` with ``host.json`` (the host record: generation,
-restart, population, best so far, ...) and ``state/`` (the strategy state, orbax). Writes are atomic (a
-``.tmp`` folder, then a rename) and keep the last two; reads check that a checkpoint is whole and raise
-:class:`DamagedCheckpoint` otherwise. Nothing here knows the optimiser: it stores a dict and a pytree."""
+"""A run's checkpoints on disk: ``RUN/checkpoints/gen_G/`` with ``host.json`` (the :class:`RunState`:
+generation, restart, population, best so far, ...) and ``state/`` (the strategy state, orbax). Writes are atomic
+(a ``.tmp`` folder, then a rename) and keep the last two; reads check that a checkpoint is whole and raise
+:class:`DamagedCheckpoint` otherwise. Nothing here knows the optimiser: it stores a RunState and a pytree."""
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import logging
+import math
 import re
 import shutil
 import sys
@@ -23,7 +25,7 @@ from reflexjax import runfolder as rf
 CKPT_DIR = "checkpoints"
 CKPT_RE = re.compile(r"gen_(\d{6,})")  # a complete checkpoint's folder name (not .tmp / .del / .damaged)
 KEEP = 2  # checkpoints kept per run
-#: host-record keys every checkpoint has, with their types
+#: host.json keys every checkpoint has, with their types
 HOST_KEYS = {
     "generation": int,
     "restart": int,
@@ -39,6 +41,72 @@ class DamagedCheckpoint(Exception):
     """A checkpoint folder that cannot be read back whole."""
 
 
+@dataclasses.dataclass(frozen=True)
+class RunState:
+    """A run's state besides the strategy's (``host.json``); updated with :func:`dataclasses.replace`.
+
+    Optional fields that are None are not written; keys of ``host.json`` that no field names stay in
+    ``extra``, and the keys read keep their order (``key_order``), so that a read record writes back unchanged.
+    """
+
+    generation: int
+    restart: int
+    population: int
+    gen_in_restart: int
+    best_cost: float
+    best_params: tuple[float, ...]
+    wall_s: float
+    best_restart_cost: float = math.inf
+    stagnant: int = 0
+    restart_small_budget: int = 0
+    settings: dict[str, Any] | None = None
+    top_params: tuple[tuple[float, ...], ...] | None = None  # the last generation's best three
+    mean: tuple[float, ...] | None = None  # the distribution mean after the last generation
+    devices: tuple[str, ...] | None = None
+    target_generation: int | None = None
+    target_wall_s: float | None = None
+    objective_changes: tuple[dict[str, Any], ...] | None = None
+    config_changes: tuple[dict[str, Any], ...] | None = None
+    extra: dict[str, Any] = dataclasses.field(default_factory=dict)
+    key_order: tuple[str, ...] = dataclasses.field(default=(), compare=False, repr=False)
+
+    def to_json(self) -> str:
+        """The ``host.json`` text."""
+        rec = {
+            f.name: getattr(self, f.name)
+            for f in dataclasses.fields(self)
+            if f.name not in ("extra", "key_order") and not (f.default is None and getattr(self, f.name) is None)
+        }
+        rec |= self.extra
+        first = {k: rec[k] for k in self.key_order if k in rec}
+        return json.dumps(first | {k: v for k, v in rec.items() if k not in first})
+
+    @classmethod
+    def from_json(cls, text: str) -> RunState:
+        """The record of a ``host.json`` text; raises :class:`DamagedCheckpoint` if it is not whole."""
+        try:
+            rec = json.loads(text)
+        except (ValueError, RecursionError) as err:
+            raise DamagedCheckpoint(f"host.json: {io_reason(err)}") from None
+        if not isinstance(rec, dict):
+            raise DamagedCheckpoint("host.json is not an object")
+        for k, t in HOST_KEYS.items():
+            if not isinstance(rec.get(k), t) or isinstance(rec.get(k), bool):
+                raise DamagedCheckpoint(f"host.json lacks a valid {k!r}")
+        names = {f.name for f in dataclasses.fields(cls)} - {"extra", "key_order"}
+        known = {k: v for k, v in rec.items() if k in names}
+        try:
+            for k in ("best_params", "mean", "devices", "objective_changes", "config_changes"):
+                if known.get(k) is not None:
+                    known[k] = tuple(known[k])
+            if known.get("top_params") is not None:
+                known["top_params"] = tuple(tuple(p) for p in known["top_params"])
+        except TypeError:
+            raise DamagedCheckpoint(f"host.json has a malformed {k!r}") from None
+        extra = {k: v for k, v in rec.items() if k not in names}
+        return cls(**known, extra=extra, key_order=tuple(rec))
+
+
 def folders(run_dir: Path) -> list[Path]:
     """Complete checkpoint folders of ``run_dir``, newest first (whether intact is checked on loading)."""
     d = run_dir / CKPT_DIR
@@ -52,19 +120,19 @@ def folders(run_dir: Path) -> list[Path]:
 
 
 def latest(run_dir: Path) -> Path | None:
-    """The newest checkpoint folder with a host record, or None."""
+    """The newest checkpoint folder with a host.json, or None."""
     cands = [p for p in folders(run_dir) if (p / "host.json").is_file()]
     return cands[0] if cands else None
 
 
-def save(run_dir: Path, host: dict[str, Any], state: Any) -> None:
-    """Write ``checkpoints/gen_G`` (G = ``host["generation"]``) atomically and keep the last :data:`KEEP`; a
+def save(run_dir: Path, run: RunState, state: Any) -> None:
+    """Write ``checkpoints/gen_G`` (G = ``run.generation``) atomically and keep the last :data:`KEEP`; a
     failure (full disk, read-only) is one line (:class:`~reflexjax.runfolder.FolderError`) and leaves the
     previous checkpoints intact."""
     import orbax.checkpoint as ocp
 
     d = run_dir / CKPT_DIR
-    g = host["generation"]
+    g = run.generation
     target = (d / f"gen_{g:06d}").resolve()
     tmp = target.with_name(target.name + ".tmp")
     quiet = Quiet()
@@ -76,7 +144,7 @@ def save(run_dir: Path, host: dict[str, Any], state: Any) -> None:
             ckptr = ocp.StandardCheckpointer()
             ckptr.save(tmp / "state", jax.tree.map(np.asarray, state))
             ckptr.wait_until_finished()
-        (tmp / "host.json").write_text(json.dumps(host))
+        (tmp / "host.json").write_text(run.to_json())
         if target.exists():  # the same generation saved again (a resumed run): swap, never a gap
             target.rename(target.with_name(target.name + ".del"))
         tmp.rename(target)
@@ -98,20 +166,16 @@ def save(run_dir: Path, host: dict[str, Any], state: Any) -> None:
         shutil.rmtree(gone, ignore_errors=True)
 
 
-def read_host(path: Path) -> dict[str, Any]:
-    """The host record of checkpoint ``path``; raises :class:`DamagedCheckpoint` if it is not whole."""
+def read_host(path: Path) -> RunState:
+    """The run state of checkpoint ``path``; raises :class:`DamagedCheckpoint` if it is not whole."""
     try:
-        host = json.loads((path / "host.json").read_text())
-    except (OSError, UnicodeDecodeError, ValueError, RecursionError) as err:
+        text = (path / "host.json").read_text()
+    except (OSError, UnicodeDecodeError, ValueError) as err:
         raise DamagedCheckpoint(f"host.json: {io_reason(err)}") from None
-    if not isinstance(host, dict):
-        raise DamagedCheckpoint("host.json is not an object")
-    for k, t in HOST_KEYS.items():
-        if not isinstance(host.get(k), t) or isinstance(host.get(k), bool):
-            raise DamagedCheckpoint(f"host.json lacks a valid {k!r}")
-    if host["generation"] != int(path.name[4:]):
-        raise DamagedCheckpoint(f"host.json is of generation {host['generation']}")
-    return host
+    run = RunState.from_json(text)
+    if run.generation != int(path.name[4:]):
+        raise DamagedCheckpoint(f"host.json is of generation {run.generation}")
+    return run
 
 
 def restore_state(path: Path, like: Any) -> Any:

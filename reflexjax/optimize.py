@@ -29,7 +29,7 @@ from reflexjax import checkpoint as ckpt
 from reflexjax import params as prm
 from reflexjax import runfolder as rf
 from reflexjax import scenario as scn_mod
-from reflexjax.checkpoint import CKPT_DIR, DamagedCheckpoint
+from reflexjax.checkpoint import CKPT_DIR, DamagedCheckpoint, RunState
 from reflexjax.config import Config, init_params_path, schedule_paths
 from reflexjax.cost import C0, cost_for
 from reflexjax.errors import UserError
@@ -234,9 +234,9 @@ class Optimizer:
     def _ckpt_path(self) -> Path:
         return self.out / CKPT_DIR
 
-    def save_checkpoint(self, host: dict[str, Any], state) -> None:
+    def save_checkpoint(self, run: RunState, state) -> None:
         """Write ``checkpoints/gen_G`` atomically and keep the last two (:func:`reflexjax.checkpoint.save`)."""
-        ckpt.save(self.out, host, state)
+        ckpt.save(self.out, run, state)
 
     def _checkpoint_dirs(self) -> list[Path]:
         """Complete checkpoint folders, newest first (whether intact is checked on loading)."""
@@ -245,16 +245,16 @@ class Optimizer:
     def latest_checkpoint(self) -> Path | None:
         return ckpt.latest(self.out)
 
-    def read_host(self, path: Path) -> dict[str, Any]:
-        """The host record of checkpoint ``path``; raises :class:`DamagedCheckpoint` if it is not whole."""
+    def read_host(self, path: Path) -> RunState:
+        """The run state of checkpoint ``path``; raises :class:`DamagedCheckpoint` if it is not whole."""
         return ckpt.read_host(path)
 
-    def load_checkpoint(self, path: Path, host: dict[str, Any] | None = None):
-        """(host record, strategy state) of checkpoint ``path``; raises :class:`DamagedCheckpoint`."""
-        host = self.read_host(path) if host is None else host
-        if host["population"] < 2:
-            raise DamagedCheckpoint(f"host.json has population {host['population']}")
-        return host, ckpt.restore_state(path, self.init_state(host["population"], host["restart"], self.x0))
+    def load_checkpoint(self, path: Path, run: RunState | None = None) -> tuple[RunState, Any]:
+        """(run state, strategy state) of checkpoint ``path``; raises :class:`DamagedCheckpoint`."""
+        run = self.read_host(path) if run is None else run
+        if run.population < 2:
+            raise DamagedCheckpoint(f"host.json has population {run.population}")
+        return run, ckpt.restore_state(path, self.init_state(run.population, run.restart, self.x0))
 
     def settings(self) -> dict[str, Any]:
         """What fixes a run's samples: population, seed, strategy and search dimensions (resume checks them)."""
@@ -266,9 +266,9 @@ class Optimizer:
             "dimensions": int(np.size(self.x0)),
         }
 
-    def _check_settings(self, host: dict[str, Any]) -> None:
+    def _check_settings(self, run: RunState) -> None:
         """Refuse to resume a run whose population, seed, strategy or dimensions differ from the checkpoint's."""
-        old = dict(host.get("settings") or {})
+        old = dict(run.settings or {})
         if not old:  # a checkpoint from before settings were recorded: the run's config.json
             try:
                 rec = json.loads((self.out / "config.json").read_text())
@@ -279,7 +279,7 @@ class Optimizer:
                 }
             except (OSError, ValueError, KeyError, TypeError):
                 old = {}
-            old["dimensions"] = len(host["best_params"])
+            old["dimensions"] = len(run.best_params)
         new = self.settings()
         diff = [f"{k} {old[k]!r} -> {new[k]!r}" for k in new if k in old and old[k] != new[k]]
         if diff:
@@ -290,13 +290,13 @@ class Optimizer:
             )
 
     def _resume_point(self):
-        """(host, state) of the newest intact checkpoint, or None; damaged newer ones are renamed
+        """(run state, strategy state) of the newest intact checkpoint, or None; damaged newer ones are renamed
         ``gen_G.damaged`` with a one-line warning."""
         for path in self._checkpoint_dirs():
             try:
-                host = self.read_host(path)
-                self._check_settings(host)
-                return self.load_checkpoint(path, host)
+                run = self.read_host(path)
+                self._check_settings(run)
+                return self.load_checkpoint(path, run)
             except DamagedCheckpoint as err:
                 bad = path.with_name(path.name + ".damaged")
                 try:
@@ -311,8 +311,8 @@ class Optimizer:
         return None
 
     # -- main loop -------------------------------------------------------------------------------------
-    def start(self, resume: bool = False, overwrite: bool = False):
-        """Fresh (or resumed) host record and strategy state; claims the output folder (lock; no start over an
+    def start(self, resume: bool = False, overwrite: bool = False) -> tuple[RunState, Any]:
+        """Fresh (or resumed) run state and strategy state; claims the output folder (lock; no start over an
         existing run unless ``overwrite``, which moves it aside) and writes config.json."""
         o = self.cfg.optimizer
         lk = rf.claim(self.out, resume=resume, overwrite=overwrite)
@@ -321,29 +321,27 @@ class Optimizer:
         else:
             lk.release()  # one hold per Optimizer
         log_path = self.out / LOG_NAME
-        host = {
-            "generation": 0,
-            "restart": 0,
-            "population": o.population,
-            "gen_in_restart": 0,
-            "best_cost": float("inf"),
-            "best_params": np.asarray(self.x0).tolist(),
-            "wall_s": 0.0,
-            "best_restart_cost": float("inf"),
-            "stagnant": 0,
-            "restart_small_budget": 0,
-            "settings": self.settings(),
-        }
+        run = RunState(
+            generation=0,
+            restart=0,
+            population=o.population,
+            gen_in_restart=0,
+            best_cost=float("inf"),
+            best_params=tuple(np.asarray(self.x0).tolist()),
+            wall_s=0.0,
+            settings=self.settings(),
+        )
         state = None
         if resume:
             loaded = self._resume_point()
             if loaded is not None:
-                host, state = loaded
-                note = rf.trim_log(log_path, host["generation"])
+                run, state = loaded
+                note = rf.trim_log(log_path, run.generation)
                 if note:
                     print(f"reflexjax: warning: {note}", file=sys.stderr)
-                self._note_changes(host)
-                host.setdefault("settings", self.settings())
+                run = self._note_changes(run)
+                if run.settings is None:
+                    run = dataclasses.replace(run, settings=self.settings())
             elif rf.started(self.out):
                 raise rf.FolderError(
                     f"{self._ckpt_path()}: no intact checkpoint to resume from, but the run has "
@@ -356,15 +354,15 @@ class Optimizer:
                 rf.trim_log(log_path, 0)
         rf.write_text(self.out / "config.json", json.dumps(self.cfg.to_dict(), indent=2))
         if not resume:
-            state = self.init_state(host["population"], 0, self.x0)
-            self.save_checkpoint(host, state)  # generation 0: a started run always has a checkpoint
-        return host, state
+            state = self.init_state(run.population, 0, self.x0)
+            self.save_checkpoint(run, state)  # generation 0: a started run always has a checkpoint
+        return run, state
 
-    def _note_changes(self, host: dict[str, Any]) -> None:
-        """Record (in the host record, and one line on stderr) config changes a resume brings."""
+    def _note_changes(self, run: RunState) -> RunState:
+        """``run`` with the config changes a resume brings recorded (each also one line on stderr)."""
         rec = self.out / "config.json"
         changed = objective_changes(rec, self.cfg.to_dict())
-        if changed and np.isfinite(host["best_cost"]):
+        if changed and np.isfinite(run.best_cost):
             # costs of the old objective do not rank against the new one: forget the best value (keep
             # its parameters as the incumbent), so that the first generation under the new one sets it
             print(
@@ -372,41 +370,53 @@ class Optimizer:
                 "best cost so far reset",
                 file=sys.stderr,
             )
-            host["best_cost"] = float("inf")
-            host["best_restart_cost"] = float("inf")
-            host.setdefault("objective_changes", []).append({"generation": host["generation"], "changed": changed})
+            run = dataclasses.replace(
+                run,
+                best_cost=float("inf"),
+                best_restart_cost=float("inf"),
+                objective_changes=(*(run.objective_changes or ()), {"generation": run.generation, "changed": changed}),
+            )
         other = setting_changes(rec, self.cfg.to_dict())
         if other:
             print(
-                f"{self.out.name}: resumed at generation {host['generation']} with changed "
+                f"{self.out.name}: resumed at generation {run.generation} with changed "
                 + ", ".join(f"{k} {a!r} -> {b!r}" for k, (a, b) in other.items())
                 + " (recorded as config_changes in summary.json)",
                 file=sys.stderr,
             )
-            host.setdefault("config_changes", []).append(
-                {"generation": host["generation"], "changed": {k: list(v) for k, v in other.items()}}
-            )
+            change = {"generation": run.generation, "changed": {k: list(v) for k, v in other.items()}}
+            run = dataclasses.replace(run, config_changes=(*(run.config_changes or ()), change))
+        return run
 
-    def record(self, host, state, pop, fit, summ, wall: float, total: int):
-        """Log one finished generation, maybe restart, maybe checkpoint; returns (state, stats). In a sweep
-        ``wall`` is the whole batched generation's wall time, shared by all its runs."""
+    def record(self, run: RunState, state, pop, fit, summ, wall: float, total: int) -> tuple[RunState, Any, GenStats]:
+        """Log one finished generation, maybe restart, maybe checkpoint; returns (run state, strategy state,
+        stats). In a sweep ``wall`` is the whole batched generation's wall time, shared by all its runs."""
         fit = np.asarray(fit)
-        stats = self._stats(host["generation"] + 1, host, state, pop, fit, summ, wall)
-        host["generation"] += 1
-        host["gen_in_restart"] += 1
-        host["wall_s"] += wall
-        if stats.device not in host.setdefault("devices", []):
-            host["devices"].append(stats.device)
+        stats = self._stats(run.generation + 1, run.restart, state, pop, fit, summ, wall)
+        i = int(np.argmin(fit))
+        better = fit[i] < run.best_cost
+        devices = run.devices or ()
+        run = dataclasses.replace(
+            run,
+            generation=run.generation + 1,
+            gen_in_restart=run.gen_in_restart + 1,
+            wall_s=run.wall_s + wall,
+            best_cost=float(fit[i]) if better else run.best_cost,
+            best_params=tuple(np.asarray(pop[i]).tolist()) if better else run.best_params,
+            top_params=tuple(map(tuple, np.asarray(pop)[np.argsort(fit)[:3]].tolist())),
+            mean=tuple(np.asarray(state.mean).tolist()),
+            devices=devices if stats.device in devices else (*devices, stats.device),
+        )
         rf.append_line(self.out / LOG_NAME, json.dumps(dataclasses.asdict(stats)))
-        self._maybe_restart(host, state, stats)
-        if host.pop("_reset", False):
-            state = self.init_state(host["population"], host["restart"], jnp.asarray(host["best_params"]))
-        hit = self.cfg.optimizer.stop_at_target and "target_generation" not in host and self.at_target(stats)
+        run, restarted = self._maybe_restart(run, stats)
+        if restarted:
+            state = self.init_state(run.population, run.restart, jnp.asarray(run.best_params))
+        hit = self.cfg.optimizer.stop_at_target and run.target_generation is None and self.at_target(stats)
         if hit:  # the population/generation split study (issue 5): how long to the first target gait
-            host["target_generation"], host["target_wall_s"] = host["generation"], host["wall_s"]
-        if host["generation"] % self.cfg.optimizer.checkpoint_every == 0 or host["generation"] == total or hit:
-            self.save_checkpoint(host, state)
-        return state, stats
+            run = dataclasses.replace(run, target_generation=run.generation, target_wall_s=run.wall_s)
+        if run.generation % self.cfg.optimizer.checkpoint_every == 0 or run.generation == total or hit:
+            self.save_checkpoint(run, state)
+        return run, state, stats
 
     def at_target(self, stats: GenStats) -> bool:
         """The generation's best individual walks steadily (branch (c) of eqn (1) in every scenario) within
@@ -416,9 +426,9 @@ class Optimizer:
         return bool(stats.best < C0) and abs(stats.best_speed - self.v_tgt) <= tol
 
     @staticmethod
-    def done(host: dict[str, Any], total: int) -> bool:
+    def done(run: RunState, total: int) -> bool:
         """All generations run, or the target reached under ``stop_at_target``."""
-        return host["generation"] >= total or "target_generation" in host
+        return run.generation >= total or run.target_generation is not None
 
     def run(
         self,
@@ -450,48 +460,48 @@ class Optimizer:
         )
         try:
             with StopRequest() as stop:
-                host, state = self.start(resume, overwrite)
-                bar = _Progress(total, host["generation"], progress)
+                run, state = self.start(resume, overwrite)
+                bar = _Progress(total, run.generation, progress)
                 done_here = 0
                 try:
-                    while not self.done(host, total) and stop.signal is None:
-                        strat, sparams, gen = self.gen_fn(host["population"])
+                    while not self.done(run, total) and stop.signal is None:
+                        strat, sparams, gen = self.gen_fn(run.population)
                         t0 = time.perf_counter()
-                        state, pop, fit, summ = gen(state, self.key(host["restart"], host["gen_in_restart"]))
+                        state, pop, fit, summ = gen(state, self.key(run.restart, run.gen_in_restart))
                         fit = np.asarray(jax.block_until_ready(fit))
                         wall = time.perf_counter() - t0
-                        state, stats = self.record(host, state, pop, fit, summ, wall, total)
-                        bar.update(stats, host["best_cost"])
+                        run, state, stats = self.record(run, state, pop, fit, summ, wall, total)
+                        bar.update(stats, run.best_cost)
                         done_here += 1
-                        if stop.signal is not None and not self.done(host, total):
-                            self.save_checkpoint(host, state)
+                        if stop.signal is not None and not self.done(run, total):
+                            self.save_checkpoint(run, state)
                             break
                         if stop_after is not None and done_here >= stop_after:
                             break
                         if time_limit is not None and time.perf_counter() - t_start > time_limit:
-                            if not self.done(host, total):
-                                self.save_checkpoint(host, state)
+                            if not self.done(run, total):
+                                self.save_checkpoint(run, state)
                                 out_of_time = True
                                 break
                 finally:
                     bar.close()
-                if stop.signal is None and self.done(host, total):
+                if stop.signal is None and self.done(run, total):
                     if not finish:
-                        return {"generations": host["generation"], "finished": False}
+                        return {"generations": run.generation, "finished": False}
                     try:
-                        return self.finish(host, state, stop)
+                        return self.finish(run, state, stop)
                     except Interrupted:
                         pass
         finally:
             self.release()
         if stop.signal is not None:  # checkpointed; a finished run's final selection waits for --resume
-            out = {"interrupted_at": host["generation"], "signal": stop.signal}
-            if self.done(host, total):
+            out = {"interrupted_at": run.generation, "signal": stop.signal}
+            if self.done(run, total):
                 out["final_selection"] = "pending"
             return out
         if out_of_time:  # checkpointed
-            return {"interrupted_at": host["generation"], "time_limit_s": time_limit}
-        return {"interrupted_at": host["generation"]}
+            return {"interrupted_at": run.generation, "time_limit_s": time_limit}
+        return {"interrupted_at": run.generation}
 
     def release(self) -> None:
         """Give up the output folder's lock (taken by :meth:`start`)."""
@@ -500,14 +510,8 @@ class Optimizer:
         if lk is not None:
             lk.release()
 
-    def _stats(self, gen_no, host, state, pop, fit, summ: Summary, wall) -> GenStats:
+    def _stats(self, gen_no: int, restart: int, state, pop, fit, summ: Summary, wall) -> GenStats:
         i = int(np.argmin(fit))
-        order = np.argsort(fit)[:3]
-        host["top_params"] = np.asarray(pop)[order].tolist()
-        host["mean"] = np.asarray(state.mean).tolist()
-        if fit[i] < host["best_cost"]:
-            host["best_cost"] = float(fit[i])
-            host["best_params"] = np.asarray(pop[i]).tolist()
         std = np.asarray(state.std)
         steps = float(np.asarray(summ.steps_executed).sum())
         return GenStats(
@@ -521,37 +525,38 @@ class Optimizer:
             best_cot=nan_safe(float(np.asarray(summ.cost_of_transport)[i])),
             wall_s=wall,
             steps_per_s=steps / max(wall, 1e-9),
-            restart=host["restart"],
+            restart=restart,
             population=len(fit),
             device=device_name(),
         )
 
-    def _maybe_restart(self, host, state, stats: GenStats) -> None:
-        """IPOP / BIPOP restarts (Hansen 2009) on step-size collapse or stagnation."""
+    def _maybe_restart(self, run: RunState, stats: GenStats) -> tuple[RunState, bool]:
+        """IPOP / BIPOP restarts (Hansen 2009) on step-size collapse or stagnation: (``run`` updated, whether
+        it restarts, i.e. the strategy state starts anew at the best parameters)."""
         o = self.cfg.optimizer
-        if o.restarts == "none" or host["restart"] >= o.max_restarts:
-            return
-        if stats.best < host["best_restart_cost"] - 1e-6:
-            host["best_restart_cost"], host["stagnant"] = stats.best, 0
+        if o.restarts == "none" or run.restart >= o.max_restarts:
+            return run, False
+        if stats.best < run.best_restart_cost - 1e-6:
+            run = dataclasses.replace(run, best_restart_cost=stats.best, stagnant=0)
         else:
-            host["stagnant"] += 1
+            run = dataclasses.replace(run, stagnant=run.stagnant + 1)
         collapsed = stats.sigma < 1e-3 * o.sigma0
-        if not (collapsed or host["stagnant"] >= 30):
-            return
-        host["restart"] += 1
-        large = o.population * 2 ** host["restart"]
-        if o.restarts == "ipop" or host["restart"] % 2 == 1:
-            host["population"] = large
+        if not (collapsed or run.stagnant >= 30):
+            return run, False
+        restart = run.restart + 1
+        large = o.population * 2**restart
+        if o.restarts == "ipop" or restart % 2 == 1:
+            population = large
         else:  # BIPOP: interleave small random populations
-            rng = np.random.default_rng(self.cfg.run.seed + host["restart"])
-            host["population"] = max(2, int(o.population * (large / o.population) ** (rng.uniform() ** 2)))
-        host["gen_in_restart"] = 0
-        host["best_restart_cost"] = float("inf")
-        host["stagnant"] = 0
-        host["_reset"] = True
+            rng = np.random.default_rng(self.cfg.run.seed + restart)
+            population = max(2, int(o.population * (large / o.population) ** (rng.uniform() ** 2)))
+        run = dataclasses.replace(
+            run, restart=restart, population=population, gen_in_restart=0, best_restart_cost=float("inf"), stagnant=0
+        )
+        return run, True
 
     def select_final(
-        self, host: dict[str, Any], state=None, stop: StopRequest | None = None
+        self, run: RunState, state=None, stop: StopRequest | None = None
     ) -> tuple[np.ndarray, Summary, str, list[dict[str, Any]]]:
         """Re-evaluate candidates one world at a time — exactly as ``reflexjax evaluate`` will — and keep one.
 
@@ -575,12 +580,12 @@ class Optimizer:
         o, e = self.cfg.optimizer, self.cfg.evaluation
         rollout = self.final_rollout()
         fn = rollout.make_batch_fn()
-        cands = [("best_so_far", host["best_params"]), ("mean", host.get("mean"))]
+        cands = [("best_so_far", run.best_params), ("mean", run.mean)]
         if self.sched is not None:  # the search's start: for init_params = after, the direct switch
             cands.append(("start", np.asarray(self.x0)))
-        cands += [(f"last_generation_{i}", p) for i, p in enumerate(host.get("top_params", []))]
+        cands += [(f"last_generation_{i}", p) for i, p in enumerate(run.top_params or ())]
         if state is not None and o.final_samples > 0:
-            strat, sparams = self.strategy(host["population"])
+            strat, sparams = self.strategy(run.population)
             for k in range(o.final_samples):
                 pop, _ = strat.ask(jax.random.key(1000 + k), state, sparams)
                 pop = np.asarray(prm.clip_raw(self._split(pop))).reshape(pop.shape)
@@ -639,46 +644,47 @@ class Optimizer:
             self._final = build_rollout(self.cfg)
         return self._final
 
-    def finish(self, host: dict[str, Any], state=None, stop: StopRequest | None = None) -> dict[str, Any]:
+    def finish(self, run: RunState, state=None, stop: StopRequest | None = None) -> dict[str, Any]:
         """The final selection; writes best_params.json and summary.json (atomically, in that order)."""
         e = self.cfg.evaluation
-        best, s, chosen, rows = self.select_final(host, state, stop)
+        best, s, chosen, rows = self.select_final(run, state, stop)
+        changes = {"objective_changes": run.objective_changes, "config_changes": run.config_changes}
         meta = {
             "source": "reflexjax optimize",
             "config_file": self.cfg.source,
-            "generations": host["generation"],
+            "generations": run.generation,
             "cost": float(self.cost(jax.tree.map(jnp.asarray, s))),
             "candidate": chosen,
             "config": self.cfg.to_dict(),
         }
-        for k in ("objective_changes", "config_changes"):
-            if host.get(k):
-                meta[k] = host[k]
+        for k, v in changes.items():
+            if v:
+                meta[k] = list(v)
         prm.save_json(
             self.out / "best_params.json", prm.snap_to_bounds(best), meta=meta, sequence=self.sched is not None
         )
         summary = {
             **evaluation_summary(s, e),
             "metabolic_model": self.cfg.evaluation.metabolic,
-            "generations": host["generation"],
+            "generations": run.generation,
             "population": self.cfg.optimizer.population,
             "strategy": self.cfg.optimizer.strategy,
-            "restarts": host["restart"],
-            "wall_time_s": host["wall_s"],
-            "optimisation_devices": host.get("devices", []),
+            "restarts": run.restart,
+            "wall_time_s": run.wall_s,
+            "optimisation_devices": list(run.devices or ()),
             "final_selection_device": device_name(),
             "config": self.cfg.source,
-            "best_cost_during_run": host["best_cost"],
+            "best_cost_during_run": run.best_cost,
             "selected_candidate": chosen,
             "final_scenarios": self.cfg.optimizer.final_scenarios if self.n_scen > 1 else "first",
             "candidates": rows,
         }
         if self.cfg.optimizer.stop_at_target:
-            summary["target_generation"] = host.get("target_generation")
-            summary["target_wall_s"] = host.get("target_wall_s")
-        for k in ("objective_changes", "config_changes"):
-            if host.get(k):
-                summary[k] = host[k]
+            summary["target_generation"] = run.target_generation
+            summary["target_wall_s"] = run.target_wall_s
+        for k, v in changes.items():
+            if v:
+                summary[k] = list(v)
         rf.write_text(self.out / "summary.json", json.dumps(summary, indent=2))
         return summary
 

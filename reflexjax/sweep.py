@@ -221,7 +221,7 @@ class Sweep:
         which also defers every final selection not yet made to the resumed call. The sweep folder and each
         run's folder are locked while it runs; ``overwrite`` moves old runs aside (see
         :func:`claim_folders`)."""
-        hosts, states, status = [], [], {}
+        run_states, states, status = [], [], {}
         gen_walls: list[float] = []
         worlds = sum(r.cfg.optimizer.population * o.n_scen for r, o in zip(self.runs, self.opts, strict=True))
         check_memory(self.rollout, worlds, self.runs[0].cfg.run.devices, f"sweep of {len(self.runs)} runs")
@@ -230,12 +230,14 @@ class Sweep:
         try:
             with StopRequest() as stop:  # SIGINT / SIGTERM: stop after this generation, checkpointing every run
                 for r, o in zip(self.runs, self.opts, strict=True):
-                    h, s = o.start(resume, overwrite)
-                    hosts.append(h), states.append(s)
+                    rs, s = o.start(resume, overwrite)
+                    run_states.append(rs), states.append(s)
                     status[r.name] = "running"
                 if stop.signal is None:
-                    self._loop(hosts, states, status, gen_walls, stop, t_start, progress_every, stop_after, time_limit)
-                results = self._results(hosts, states, status, finish and stop.signal is None, stop)
+                    self._loop(
+                        run_states, states, status, gen_walls, stop, t_start, progress_every, stop_after, time_limit
+                    )
+                results = self._results(run_states, states, status, finish and stop.signal is None, stop)
             summary = {
                 "runs": results,
                 "device": device_name(),
@@ -256,7 +258,7 @@ class Sweep:
 
     def _loop(
         self,
-        hosts,
+        run_states,
         states,
         status,
         gen_walls,
@@ -266,18 +268,19 @@ class Sweep:
         stop_after,  # noqa: C901
         time_limit,
     ) -> None:
-        """Generations until every run is done (or ``stop_after`` / ``time_limit`` / a stop signal)."""
+        """Generations until every run is done (or ``stop_after`` / ``time_limit`` / a stop signal); updates the
+        lists ``run_states`` and ``states`` in place."""
         done_here = 0
         while True:
             active = tuple(
-                (i, hosts[i]["population"])
+                (i, run_states[i].population)
                 for i, r in enumerate(self.runs)
-                if status[r.name] == "running" and not Optimizer.done(hosts[i], r.generations)
+                if status[r.name] == "running" and not Optimizer.done(run_states[i], r.generations)
             )
             if not active:
                 break
             fn = self._gen(active)
-            keys = tuple(self.opts[i].key(hosts[i]["restart"], hosts[i]["gen_in_restart"]) for i, _ in active)
+            keys = tuple(self.opts[i].key(run_states[i].restart, run_states[i].gen_in_restart) for i, _ in active)
             t0 = time.perf_counter()
             new_states, pops, fits, summs = fn(tuple(states[i] for i, _ in active), keys)
             jax.block_until_ready(fits)
@@ -287,7 +290,9 @@ class Sweep:
             for (i, _), st, pop, fit, summ in zip(active, new_states, pops, fits, summs, strict=True):
                 name = self.runs[i].name
                 try:
-                    states[i], stats = self.opts[i].record(hosts[i], st, pop, fit, summ, wall, self.runs[i].generations)
+                    run_states[i], states[i], stats = self.opts[i].record(
+                        run_states[i], st, pop, fit, summ, wall, self.runs[i].generations
+                    )
                     line.append(f"{name} {stats.best:.4g}/{stats.steady}s")
                 except rf.FolderError:  # a full disk or a read-only folder stops the sweep (checkpoints intact)
                     raise
@@ -301,7 +306,7 @@ class Sweep:
             n_worlds = sum(p * self.opts[i].n_scen for i, p in active)
             if len(gen_walls) % progress_every == 0:
                 print(
-                    f"sweep gen {max(hosts[i]['generation'] for i, _ in active)} worlds {n_worlds} "
+                    f"sweep gen {max(run_states[i].generation for i, _ in active)} worlds {n_worlds} "
                     f"wall {wall:.2f}s | " + " | ".join(line),
                     file=sys.stderr,
                     flush=True,
@@ -313,26 +318,26 @@ class Sweep:
             if out_of_time or stop.signal is not None:
                 for i, _ in active:
                     if status[self.runs[i].name] == "running":
-                        self.opts[i].save_checkpoint(hosts[i], states[i])
+                        self.opts[i].save_checkpoint(run_states[i], states[i])
                 break
 
-    def _results(self, hosts, states, status, finish: bool, stop: StopRequest | None = None) -> dict[str, Any]:
+    def _results(self, run_states, states, status, finish: bool, stop: StopRequest | None = None) -> dict[str, Any]:
         """Per-run status; the final selection of every finished run (if ``finish``; a stop request defers
         the selections not yet made)."""
         results = {}
-        for r, o, h, s in zip(self.runs, self.opts, hosts, states, strict=True):
+        for r, o, h, s in zip(self.runs, self.opts, run_states, states, strict=True):
             if stop is not None and stop.signal is not None:
                 finish = False
             if status[r.name] != "running":
                 results[r.name] = {"status": status[r.name]}
                 continue
             if not Optimizer.done(h, r.generations):
-                results[r.name] = {"status": "interrupted", "generation": h["generation"]}
+                results[r.name] = {"status": "interrupted", "generation": h.generation}
                 continue
             if not finish:
                 results[r.name] = {
                     "status": "optimised (final selection pending: rerun with --resume)",
-                    "generation": h["generation"],
+                    "generation": h.generation,
                 }
                 continue
             try:
@@ -357,7 +362,7 @@ class Sweep:
             except Interrupted:
                 results[r.name] = {
                     "status": "optimised (final selection pending: rerun with --resume)",
-                    "generation": h["generation"],
+                    "generation": h.generation,
                 }
             except rf.FolderError:
                 raise

@@ -21,16 +21,17 @@ def test_committed_checkpoints_are_readable(run: Path, tmp_path: Path) -> None:
     copy = tmp_path / "run"
     shutil.copytree(run, copy)
     host = ckpt.read_host(ckpt.latest(copy))
-    assert host["generation"] == int(last.name[4:]) and host["population"] >= 2
+    assert host.generation == int(last.name[4:]) and host.population >= 2
+    assert host.to_json() == (ckpt.latest(copy) / "host.json").read_text()  # written back unchanged
 
 
 def test_round_trip_keeps_the_last_two(tmp_path: Path) -> None:
     state = {"mean": np.arange(3.0), "sigma": np.float32(0.5)}
     for g in range(4):
-        host = {k: 0 for k in ckpt.HOST_KEYS} | {"generation": g, "population": 4, "best_params": [1.0]}
+        host = ckpt.RunState(g, 0, 4, 0, 0.0, (1.0,), 0.0)
         ckpt.save(tmp_path, host, state)
     assert [p.name for p in ckpt.folders(tmp_path)] == ["gen_000003", "gen_000002"]
-    assert ckpt.read_host(ckpt.latest(tmp_path))["generation"] == 3
+    assert ckpt.read_host(ckpt.latest(tmp_path)) == ckpt.RunState(3, 0, 4, 0, 0.0, (1.0,), 0.0)
     back = ckpt.restore_state(ckpt.latest(tmp_path), state)
     assert np.array_equal(back["mean"], state["mean"]) and float(back["sigma"]) == 0.5
 

@@ -10,6 +10,7 @@ import pytest
 from conftest import call_cli, run_cli
 
 from reflexjax import params as prm
+from reflexjax.checkpoint import RunState
 from reflexjax.optimize import Optimizer
 
 
@@ -43,7 +44,7 @@ def test_sigterm_checkpoints_and_resume_loses_nothing(smoke_runs, smoke_cfg, smo
 
     def record_then_signal(*args, **kw):
         out = record(*args, **kw)
-        if args[0]["generation"] == 1:
+        if out[0].generation == 1:
             os.kill(os.getpid(), signal.SIGTERM)  # as `kill -TERM` during the next generation would
         return out
 
@@ -204,13 +205,15 @@ def test_restart_policy(smoke_cfg, smoke_rollout, tmp_path, mode):
 
     cfg = dataclasses.replace(smoke_cfg, optimizer=dataclasses.replace(smoke_cfg.optimizer, restarts=mode))
     opt = Optimizer(cfg, tmp_path, rollout=smoke_rollout[0])
-    host = {"restart": 0, "population": 4, "gen_in_restart": 7, "best_restart_cost": float("inf"), "stagnant": 0}
+    host = RunState(7, 0, 4, 7, 1.0, (1.0,), 0.0)
     pops = []
     for _ in range(3):
+        restarts = []
         for g in range(31):  # no improvement for 30 generations triggers a restart
-            opt._maybe_restart(host, None, GenStats(g, 1.0, 1.0, 0.05, 0, 0, 0, 0, 0, 0, host["restart"], 4))
-        assert host.pop("_reset") and host["gen_in_restart"] == 0
-        pops.append(host["population"])
+            host, restarted = opt._maybe_restart(host, GenStats(g, 1.0, 1.0, 0.05, 0, 0, 0, 0, 0, 0, host.restart, 4))
+            restarts.append(restarted)
+        assert restarts == [False] * 30 + [True] and host.gen_in_restart == 0
+        pops.append(host.population)
     if mode == "ipop":
         assert pops == [8, 16, 32]
     else:
@@ -245,7 +248,7 @@ def test_stop_at_target_ends_at_first_target_generation(smoke_cfg, smoke_rollout
     pop = np.tile(np.asarray(opt.x0), (4, 1))
     v = cfg.evaluation.v_tgt
 
-    def gen(best_cost, best_speed):
+    def gen(host, best_cost, best_speed):
         summ = SimpleNamespace(
             steps_executed=np.ones(4),
             fell=np.zeros(4, bool),
@@ -253,16 +256,16 @@ def test_stop_at_target_ends_at_first_target_generation(smoke_cfg, smoke_rollout
             speed=np.array([best_speed, v, v, v]),
             cost_of_transport=np.ones(4),
         )
-        return opt.record(host, state, pop, np.array([best_cost, 1e5 + 1, 1e5 + 2, 2e5]), summ, 1.5, 100)
+        return opt.record(host, state, pop, np.array([best_cost, 1e5 + 1, 1e5 + 2, 2e5]), summ, 1.5, 100)[0]
 
-    gen(20.0, v + 0.2)  # steady, too fast
-    gen(1e5 + 0.5, v)  # not steady
-    assert not Optimizer.done(host, 100) and "target_generation" not in host
-    gen(12.0, v - 0.04)  # steady within 0.05 m/s
-    assert host["target_generation"] == 3 and host["target_wall_s"] == pytest.approx(4.5)
+    host = gen(host, 20.0, v + 0.2)  # steady, too fast
+    host = gen(host, 1e5 + 0.5, v)  # not steady
+    assert not Optimizer.done(host, 100) and host.target_generation is None
+    host = gen(host, 12.0, v - 0.04)  # steady within 0.05 m/s
+    assert host.target_generation == 3 and host.target_wall_s == pytest.approx(4.5)
     assert Optimizer.done(host, 100)
     resumed, _ = Optimizer(cfg, tmp_path, rollout=smoke_rollout[0]).start(resume=True)
-    assert resumed["target_generation"] == 3 and Optimizer.done(resumed, 100)
+    assert resumed == host and Optimizer.done(resumed, 100)
 
 
 @pytest.mark.parametrize("how", ["worst", "mean"])
@@ -318,7 +321,8 @@ def test_final_selection_over_all_scenarios(smoke_cfg, smoke_rollout, tmp_path):
     cfg = override(smoke_cfg, "optimizer", final_scenarios="all")
     opt = Optimizer(cfg, tmp_path, rollout=smoke_rollout[0])
     x0 = np.asarray(opt.x0)
-    host = {"best_params": x0, "mean": x0 * np.float32(1.3), "top_params": [x0 * np.float32(0.7)]}
+    mean, top = tuple(x0 * np.float32(1.3)), (tuple(x0 * np.float32(0.7)),)
+    host = RunState(0, 0, 4, 0, float("inf"), tuple(x0), 0.0, mean=mean, top_params=top)
     _, s, chosen, rows = opt.select_final(host)
     assert [r["candidate"] for r in rows] == ["best_so_far", "mean", "last_generation_0"]
     for r in rows:

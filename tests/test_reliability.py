@@ -4,6 +4,7 @@ line, and kill -9 at random moments of a smoke run resumes to the uninterrupted 
 
 from __future__ import annotations
 
+import dataclasses
 import errno
 import json
 import os
@@ -169,7 +170,7 @@ def test_damaged_newest_checkpoint_falls_back(copy_of, smoke_cfg, smoke_rollout,
     opt = _optimizer(smoke_cfg, copy_of, smoke_rollout)
     host, _ = opt.start(resume=True)
     opt.release()
-    assert host["generation"] == 1
+    assert host.generation == 1
     err = capsys.readouterr().err
     assert "gen_000002 is damaged" in err and len([ln for ln in err.splitlines() if "damaged" in ln]) == 1
     assert (copy_of / "checkpoints" / "gen_000002.damaged").is_dir()  # set aside, not deleted
@@ -232,7 +233,7 @@ def test_resume_records_other_setting_changes(copy_of, smoke_cfg, smoke_rollout,
     opt = _optimizer(override(smoke_cfg, "optimizer", sigma0=0.1), copy_of, smoke_rollout)
     host, _ = opt.start(resume=True)
     opt.release()
-    assert host["config_changes"] == [{"generation": 2, "changed": {"optimizer.sigma0": [0.05, 0.1]}}]
+    assert host.config_changes == ({"generation": 2, "changed": {"optimizer.sigma0": [0.05, 0.1]}},)
     assert "optimizer.sigma0 0.05 -> 0.1" in capsys.readouterr().err
 
 
@@ -257,11 +258,11 @@ def test_full_disk_at_a_checkpoint_keeps_the_last_one(tmp_path, smoke_cfg, smoke
 
     monkeypatch.setattr(ocp.StandardCheckpointer, "save", full)
     with pytest.raises(UserError, match="the disk is full.*generation 0 is intact.*--resume"):
-        opt.save_checkpoint({**host, "generation": 1}, state)
+        opt.save_checkpoint(dataclasses.replace(host, generation=1), state)
     monkeypatch.undo()
     opt.release()
     assert [p.name for p in (tmp_path / "run" / "checkpoints").iterdir()] == ["gen_000000"]
-    assert opt.load_checkpoint(tmp_path / "run" / "checkpoints" / "gen_000000")[0]["generation"] == 0
+    assert opt.load_checkpoint(tmp_path / "run" / "checkpoints" / "gen_000000")[0].generation == 0
 
 
 def test_full_disk_in_the_log_is_one_line(tmp_path, monkeypatch):

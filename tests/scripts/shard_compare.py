@@ -30,7 +30,7 @@ with tempfile.TemporaryDirectory() as tmp:
         c = dataclasses.replace(cfg, run=dataclasses.replace(cfg.run, devices=devices))
         opt = Optimizer(c, Path(tmp) / f"d{devices}")
         host, state = opt.start(False)
-        _, _, gen = opt.gen_fn(host["population"])
+        _, _, gen = opt.gen_fn(host.population)
         state, pop, fit, summ = gen(state, opt.key(0, 0))
         out[devices] = {
             "pop": np.asarray(pop).tolist(),
