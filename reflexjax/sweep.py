@@ -102,8 +102,7 @@ def load_sweep(path: str | Path) -> tuple[list[SweepRun], Path]:
             raise UserError(f"{where}: config must be a path string, got {conf!r}")
         cfg = cfgmod.load_config(cfgmod.resolve(conf, p.parent))
         for sec, body in overrides.items():  # every run's config, then the sweep's overrides, then the run's
-            merged = {s_: dict(v) for s_, v in _as_data(cfg).items()}
-            merged.setdefault(sec, {}).update(body)
+            merged = cfgmod.merge(_as_data(cfg), {sec: body})
             # the source stays the run's config file: relative paths in it (init_params) resolve from there
             cfg = cfgmod.from_dict(merged, source=cfg.source, base_dir=Path(cfg.source).parent)
         for key, sec in (("seed", "run"), ("population", "optimizer"), ("generations", "optimizer")):
