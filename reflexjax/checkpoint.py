@@ -145,9 +145,11 @@ def save(run_dir: Path, run: RunState, state: Any) -> None:
             ckptr.save(tmp / "state", jax.tree.map(np.asarray, state))
             ckptr.wait_until_finished()
         (tmp / "host.json").write_text(run.to_json())
-        if target.exists():  # the same generation saved again (a resumed run): swap, never a gap
-            target.rename(target.with_name(target.name + ".del"))
+        swapped = target.with_name(target.name + ".del")
+        if target.exists():  # the same generation saved again (a resumed or stopped run): swap, never a gap
+            target.rename(swapped)
         tmp.rename(target)
+        shutil.rmtree(swapped, ignore_errors=True)
     except Exception as err:  # noqa: BLE001 - orbax wraps OSError in its own types
         quiet.keep()  # orbax's background threads go on reporting the failure: not on the user's terminal
         shutil.rmtree(tmp, ignore_errors=True)

@@ -31,6 +31,8 @@ def test_round_trip_keeps_the_last_two(tmp_path: Path) -> None:
         host = ckpt.RunState(g, 0, 4, 0, 0.0, (1.0,), 0.0)
         ckpt.save(tmp_path, host, state)
     assert [p.name for p in ckpt.folders(tmp_path)] == ["gen_000003", "gen_000002"]
+    ckpt.save(tmp_path, host, state)  # the same generation again (a stop right after a periodic checkpoint)
+    assert sorted(p.name for p in (tmp_path / ckpt.CKPT_DIR).iterdir()) == ["gen_000002", "gen_000003"]
     assert ckpt.read_host(ckpt.latest(tmp_path)) == ckpt.RunState(3, 0, 4, 0, 0.0, (1.0,), 0.0)
     back = ckpt.restore_state(ckpt.latest(tmp_path), state)
     assert np.array_equal(back["mean"], state["mean"]) and float(back["sigma"]) == 0.5
