@@ -27,7 +27,7 @@
 #   robust_par             the same with the four commands of each gait side by side (shorter device time)
 #   paper                  benchmarks/bench_contact.py (paper ground vs MuJoCo contact at batches 16, 256, 4096; at most
 #                          BENCH_LIMIT s), benchmarks/profile_step.py (PROFILE_BATCHES, at most PROFILE_LIMIT s, with a
-#                          jax.profiler trace into trace.tgz), then (unless NO_ROUGH is set) the paper-ground rough-terrain gait (optimize
+#                          jax.profiler trace summarised into trace_summary.json), then (unless NO_ROUGH is set) the paper-ground rough-terrain gait (optimize
 #                          experiments/rough_ramp_paper.toml from the steady paper-ground gait, resumes from
 #                          runs/rough_ramp_paper) until the limit; tar xzf rough_ramp_paper.tgz at the repo root
 # Results are tarred into $OUT (the device returns files at most two folders deep).
@@ -114,18 +114,18 @@ robust_par() {  # robust with each gait's four commands side by side: their comp
   done
   tar czf $OUT/robust.tgz -C $OUT robust && rm -f $OUT/robust_*.tgz
 }
-paper() {
+paper() {  # at most 8 files come back: the stderr of every step goes to paper.err
   timeout ${BENCH_LIMIT:-240} python benchmarks/bench_contact.py --batches ${BATCHES:-16,256,4096} --steps 400 --repeats 3 \
-    --out $OUT/contact_bench.json > $OUT/contact_bench.md 2> $OUT/contact_bench.err
+    --out $OUT/contact_bench.json > $OUT/contact_bench.md 2>> $OUT/paper.err
   cat $OUT/contact_bench.md
   timeout ${PROFILE_LIMIT:-200} python benchmarks/profile_step.py --batches ${PROFILE_BATCHES:-16,4096} --out $OUT/profile.json \
-    --trace /tmp/trace > $OUT/profile.md 2> $OUT/profile.err
-  cat $OUT/profile.md; tar czf $OUT/trace.tgz -C /tmp trace 2>/dev/null
+    --trace /tmp/trace > $OUT/profile.md 2>> $OUT/paper.err
+  cat $OUT/profile.md; cp /tmp/trace/summary.json $OUT/trace_summary.json 2>/dev/null
   [ -n "$NO_ROUGH" ] && return
   q=runs/rough_ramp_paper; resume=""; [ -d $q/checkpoints ] && resume="--resume"
   timeout -s TERM -k 40 $((limit - SECONDS)) python -m reflexjax.cli optimize experiments/rough_ramp_paper.toml --out $q \
-    $resume > $OUT/rough_opt.json 2> $OUT/rough_opt.err
-  echo "rough optimize rc=$?"; grep -v warp $OUT/rough_opt.err | tail -3
+    $resume > $OUT/rough_opt.json 2>> $OUT/paper.err
+  echo "rough optimize rc=$?"; grep -v warp $OUT/paper.err | tail -3
   tar czf $OUT/rough_ramp_paper.tgz runs/rough_ramp_paper
 }
 case $job in
