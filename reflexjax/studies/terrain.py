@@ -307,7 +307,11 @@ def terrain_command(a: argparse.Namespace) -> int:
     t0 = time.perf_counter()
     contact = a.contact or cfg.terrain.contact
     res = run_terrain(raw, cfg, heights, a.trials, a.duration, a.seed, contact=contact)
-    print(f"tile contact: {contact} ({CONTACT_NOTE[contact]})")
+    if cfg.body.contact == "paper":  # no MuJoCo contact: the tiles are the ground's height function alone
+        contact = "paper"
+        print("ground: paper (spec §1.3: point forces on the terrain's height function; tile contact does not apply)")
+    else:
+        print(f"tile contact: {contact} ({CONTACT_NOTE[contact]})")
     files = write_terrain(
         res,
         a.out,
