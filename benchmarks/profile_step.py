@@ -178,6 +178,7 @@ def main() -> int:
     ap.add_argument("--substeps", type=int, default=0, help="muscle sub-steps (default: the config's)")
     ap.add_argument("--config", default=str(CONFIG))
     ap.add_argument("--params", default=str(PARAMS))
+    ap.add_argument("--only", default="", help="only the phases whose names start with one of these (comma-separated)")
     ap.add_argument("--out", default="")
     ap.add_argument("--trace", default="", help="also write a jax.profiler trace of --trace-steps full steps here")
     ap.add_argument("--trace-steps", type=int, default=20)
@@ -201,6 +202,9 @@ def main() -> int:
     scn = ro.scenario()
     st = jax.jit(lambda r: jax.lax.fori_loop(0, a.warm, lambda _, s: ro.step(s, ctrl, scn)[0], ro.init(r)))(raw)
     table, _ = phases(ro, ctrl, scn, st)
+    full = next(row for row in table if row[0] == "full step")
+    if a.only:
+        table = [row for row in table if row[0].startswith(tuple(a.only.split(",")))]
     info = {
         "device": str(jax.devices()[0].device_kind),
         "platform": jax.devices()[0].platform,
@@ -215,7 +219,7 @@ def main() -> int:
     rows = []
     batches = [int(b) for b in a.batches.split(",")]
     if a.trace:  # first, so that a run cut short by a time limit still has it
-        summary = trace_full_step(table[-1][1], table[-1][2], batches[0], a.trace_steps, a.trace)
+        summary = trace_full_step(full[1], full[2], batches[0], a.trace_steps, a.trace)
         Path(a.trace, "summary.json").write_text(json.dumps({"info": info, **summary}, indent=1) + "\n")
     for batch in batches:
         for name, fn, args in table:
@@ -236,7 +240,8 @@ def main() -> int:
     for n in names:
         print(f"| {n} | " + " | ".join(f"{by[n, b]:.4f}" for b in batches) + " |")
     parts = [n for n in names if not n.startswith(("loop", "full step"))]
-    print("| sum of the phases | " + " | ".join(f"{sum(by[n, b] for n in parts):.4f}" for b in batches) + " |")
+    if len(parts) == len(names) - 2:
+        print("| sum of the phases | " + " | ".join(f"{sum(by[n, b] for n in parts):.4f}" for b in batches) + " |")
     return 0
 
 
