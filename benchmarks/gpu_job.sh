@@ -30,6 +30,9 @@
 #                          jax.profiler trace summarised into trace_summary.json), then (unless NO_ROUGH is set) the paper-ground rough-terrain gait (optimize
 #                          experiments/rough_ramp_paper.toml from the steady paper-ground gait, resumes from
 #                          runs/rough_ramp_paper) until the limit; tar xzf rough_ramp_paper.tgz at the repo root
+#   ttw                    benchmarks/time_to_walk.py: 4 seeds of experiments/studies/time_to_walk_a.toml (paper ground,
+#                          public vector, population 64) then time_to_walk_b.toml, until the limit (resumes from
+#                          runs/time_to_walk on a warm machine); tar xzf time_to_walk.tgz at the repo root
 # Results are tarred into $OUT (the device returns files at most two folders deep).
 source benchmarks/gpu_setup.sh || exit 1
 # (not --xla_gpu_deterministic_ops: its cost on MJX scatters was not measured; GPU resume is then not bitwise)
@@ -128,6 +131,12 @@ paper() {  # at most 8 files come back: the stderr of every step goes to paper.e
   echo "rough optimize rc=$?"; grep -v warp $OUT/paper.err | tail -3
   tar czf $OUT/rough_ramp_paper.tgz runs/rough_ramp_paper
 }
+ttw() {
+  python benchmarks/time_to_walk.py experiments/studies/time_to_walk_a.toml --stage-b experiments/studies/time_to_walk_b.toml \
+    --out runs/time_to_walk --population 64 --time-limit $((limit - 60)) > $OUT/ttw.md 2> $OUT/ttw.err
+  cat $OUT/ttw.md; grep -v warp $OUT/ttw.err | tail -3
+  tar czf $OUT/time_to_walk.tgz runs/time_to_walk
+}
 case $job in
   flat|terrain|all|ramp|m6) sweep $job ;;
   all+bench) sweep all; bench ;;
@@ -140,6 +149,7 @@ case $job in
   robust) robust ;;
   robust_par) robust_par ;;
   paper) paper ;;
+  ttw) ttw ;;
   split+rough) split; limit=$((limit - SECONDS)); rough ;;
 esac
 nvidia-smi --query-gpu=name --format=csv,noheader
