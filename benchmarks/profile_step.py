@@ -1,14 +1,14 @@
 """Where one control step's time goes: each phase of ``Rollout.step`` timed alone, at several batch sizes.
 
-A world batch of the shipped paper-ground gait (``experiments/walk_1p2_paper.toml``: 2.5 ms steps, 25 muscle
-sub-steps, the paper ground) is advanced ``--warm`` steps from its initial condition; from that state every
-phase's inputs are computed once, and each phase (vmapped over the batch) then runs ``--steps`` times in one
-jitted ``lax.scan``. A runtime zero e in the loop carry is added to every float input and set to e times the
-sum of every float output, so XLA can neither hoist a phase out of the loop nor drop any of its outputs.
-Timed after a warm-up call, with ``block_until_ready``; the median of ``--repeats`` calls, per step. The
-``loop`` row times that bookkeeping alone on the whole rollout state (the largest input and output, so an
-upper bound of each phase's share of it); ``full step`` is ``Rollout.step`` itself, so the phases' sum
-against it shows what fusing across phases saves or costs.
+The steady paper-ground gait (``experiments/results/walk_1p2_paper_cpu``, in ``experiments/walk_1p2_paper.toml``:
+2.5 ms steps, 25 muscle sub-steps, the paper ground) is advanced ``--warm`` steps from its initial condition;
+from that state every phase's inputs are computed once, and each phase (vmapped over the batch) then runs
+``--steps`` times in one jitted ``lax.scan``. A runtime zero e in the loop carry is added to every float
+input and set to e times the sum of every float output, so XLA can neither hoist a phase out of the loop
+nor drop any of its outputs. Timed after a warm-up call, with ``block_until_ready``; the median of
+``--repeats`` calls, per step. The ``loop`` row times that bookkeeping alone on the whole rollout state
+(the largest input and output, so an upper bound of each phase's share of it); ``full step`` is
+``Rollout.step`` itself, so the phases' sum against it shows what fusing across phases saves or costs.
 
     python benchmarks/profile_step.py --batches 16,256 --out benchmarks/profile_cpu.json
 
@@ -61,7 +61,7 @@ def phases(ro, ctrl, scn, st):
     def muscles(m, stim, phi, dphi):
         return mus.step(m, stim, phi, dphi, ro.dt, cfg.muscle_substeps, cfg.muscle_unroll)
 
-    mstate, mout = muscles(st.muscle, stim_d, s.phi, s.dphi)
+    _, mout = muscles(st.muscle, stim_d, s.phi, s.dphi)
     d_in = ro._apply_forces(st.data, scn, time_now, s, mout)
     d_fwd = mjx.forward(model, d_in)
     terrain = (scn.tile_x, scn.tile_h, scn.obs_pos, scn.obs_size)
@@ -70,7 +70,7 @@ def phases(ro, ctrl, scn, st):
         limits = soft_limit_terms(body, phi, dphi, ro.dt)
         return gr.contact_step(body.settings.ground, body.points, model, d, g, terrain, limits)
 
-    qacc, g_new, wrench = ground(d_fwd, st.ground, s.phi, s.dphi)
+    qacc, _, wrench = ground(d_fwd, st.ground, s.phi, s.dphi)
     xfrc = d_fwd.xfrc_applied.at[jnp.asarray(body.points.foot_ids)].add(wrench)
     d_eul = d_fwd.replace(qacc=qacc, xfrc_applied=xfrc)
 
@@ -92,7 +92,7 @@ def phases(ro, ctrl, scn, st):
         ("metabolic + metrics", bookkeeping, (mout, stim_d, st.metrics, st.t)),
         ("fall checks + freeze", lambda st, new: ro._freeze_fallen(st, new, scn, s), (st, new)),
         ("full step", lambda st: ro.step(st, ctrl, scn)[0], (st,)),
-    ], (mstate, g_new)
+    ]
 
 
 def time_phase(fn, args, batch: int, steps: int, repeats: int) -> tuple[float, float]:
@@ -201,7 +201,7 @@ def main() -> int:
     ctrl = prm.to_control(raw)
     scn = ro.scenario()
     st = jax.jit(lambda r: jax.lax.fori_loop(0, a.warm, lambda _, s: ro.step(s, ctrl, scn)[0], ro.init(r)))(raw)
-    table, _ = phases(ro, ctrl, scn, st)
+    table = phases(ro, ctrl, scn, st)
     full = next(row for row in table if row[0] == "full step")
     if a.only:
         table = [row for row in table if row[0].startswith(tuple(a.only.split(",")))]
@@ -211,7 +211,7 @@ def main() -> int:
         "jax": jax.__version__,
         "host": platform.node(),
         "date": time.strftime("%Y-%m-%d %H:%M:%S UTC", time.gmtime()),
-        "config": str(Path(a.config).resolve().relative_to(ROOT)),
+        "config": str(Path(a.config).resolve()),
         "timestep_s": ro.dt,
         "muscle_substeps": ro.cfg.muscle_substeps,
         "contact": ro.body.settings.contact,

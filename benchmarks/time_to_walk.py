@@ -7,14 +7,15 @@ the set that ``reflexjax evaluate`` reproduces. Every seed's ``best_params.json`
 ``reflexjax evaluate --json`` in a fresh process: steady for the config's duration, speed within
 ``final_speed_tol`` of v_tgt. Reported per seed: generations to the target, population, the sweep's
 generation wall time up to then (an upper bound for the run alone: the other seeds share every call), and
-whether ``evaluate`` confirmed it; then the median over the seeds that got there.
+whether ``evaluate`` confirmed it; then the median wall time, once every seed is confirmed.
 
 With ``--stage-b CONFIG_B`` the search is two stages (as the shipped gait's: a coarse search model, then the
 results model): every seed that reached stage A's target continues in a second sweep of CONFIG_B started from
 its stage-A gait, and only stage B's gait is confirmed; generations and wall times are the two stages' sums.
 
-    python benchmarks/time_to_walk.py experiments/studies/time_to_walk_paper.toml --out runs/time_to_walk \
-        --time-limit 540            # again with the same --out to resume
+    python benchmarks/time_to_walk.py experiments/studies/time_to_walk_a.toml \
+        --stage-b experiments/studies/time_to_walk_b.toml --out runs/time_to_walk --time-limit 540
+        # again with the same --out to resume
 
 Writes OUT/time_to_walk.json and prints a Markdown table (benchmarks/RESULTS.md).
 """
