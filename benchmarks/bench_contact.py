@@ -1,6 +1,6 @@
 """The full reflexjax step with the paper ground against MuJoCo contact, at several batch sizes, one run.
 
-For each ground (``[body] contact`` = "mujoco", "paper") and batch size B: B worlds of the shipped gait
+For each ground (``[body] contact`` = "mujoco", "paper") and batch size B: B worlds of the MuJoCo-contact gait
 start from the initial condition and advance ``--steps`` control steps in one jitted ``lax.scan`` of the
 vmapped ``Rollout.step`` (sensors → delays → supraspinal → spinal → muscles → physics → metrics). Timed
 after a warm-up call, with ``block_until_ready``; the median of ``--repeats`` calls, per step.
@@ -24,7 +24,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
 import reflexjax  # noqa: E402,F401  (silences MJX's import message)
 
-SHIPPED = Path(__file__).resolve().parent.parent / "experiments" / "results" / "walk_1p2" / "best_params.json"
+MUJOCO_GAIT = Path(__file__).resolve().parent.parent / "experiments" / "results" / "walk_1p2" / "best_params.json"
 
 
 def bench(contact: str, batch: int, steps: int, repeats: int, timestep: float, substeps: int) -> dict:
@@ -37,7 +37,7 @@ def bench(contact: str, batch: int, steps: int, repeats: int, timestep: float, s
 
     body = load_body("3d", SolverSettings(timestep=timestep, contact=contact))
     ro = Rollout(body, RolloutConfig(duration=steps * timestep, muscle_substeps=substeps))
-    raw = jnp.broadcast_to(jnp.asarray(prm.load_json(SHIPPED), jnp.float32), (batch, prm.N_PARAMS))
+    raw = jnp.broadcast_to(jnp.asarray(prm.load_json(MUJOCO_GAIT), jnp.float32), (batch, prm.N_PARAMS))
     ctrl = jax.vmap(prm.to_control)(raw)
     scn = jax.tree.map(lambda a: jnp.broadcast_to(a, (batch, *jnp.shape(a))), ro.scenario())
     st0 = jax.vmap(ro.init)(raw)

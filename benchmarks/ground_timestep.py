@@ -5,9 +5,9 @@ Three cases, each run at 2.5, 1.25 and 0.5 ms and at the 0.25 ms reference (musc
 * **drop** — the PD-held standing body (tests/test_ground.py) dropped from 5 cm at 1 m/s: RMS and peak error of
   the trunk height over 0.5 s, peak vertical GRF;
 * **stance** — the same body standing for 1 s: mean penetration and vertical GRF at the end;
-* **walking** — the shipped gait on the paper ground for 1 s from the initial condition (the full rollout:
-  sensors → reflexes → muscles → ground): RMS error of the whole-body CoM and of the vertical GRF, time of
-  the first right touch-down.
+* **walking** — the MuJoCo-contact gait (experiments/results/walk_1p2) on the paper ground for 1 s from the
+  initial condition (the full rollout: sensors → reflexes → muscles → ground): RMS error of the whole-body
+  CoM and of the vertical GRF, time of the first right touch-down.
 
     PYTHONPATH=. python benchmarks/ground_timestep.py --out benchmarks/ground_timestep.json
 """
@@ -30,7 +30,7 @@ import reflexjax  # noqa: E402,F401
 
 DTS = (0.0025, 0.00125, 0.0005, 0.00025)
 MUSCLE_DT = 0.000125
-SHIPPED = ROOT / "experiments" / "results" / "walk_1p2" / "best_params.json"
+MUJOCO_GAIT = ROOT / "experiments" / "results" / "walk_1p2" / "best_params.json"
 
 
 def _on(t_ref: np.ndarray, t: np.ndarray, x: np.ndarray) -> np.ndarray:
@@ -82,7 +82,7 @@ def walking_case(dt: float) -> dict[str, np.ndarray]:
 
     body = load_body("3d", SolverSettings(timestep=dt, contact="paper"))
     ro = Rollout(body, RolloutConfig(duration=1.0, muscle_substeps=int(round(dt / MUSCLE_DT))))
-    _, trace = ro.make_trace_fn(1)(jnp.asarray(prm.load_json(SHIPPED)))
+    _, trace = ro.make_trace_fn(1)(jnp.asarray(prm.load_json(MUJOCO_GAIT)))
     c = np.asarray(trace.contact)[:, 1]
     t = np.asarray(trace.t)
     first = t[np.argmax((c[1:] > 0) & (c[:-1] <= 0)) + 1]

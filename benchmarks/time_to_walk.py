@@ -9,8 +9,8 @@ the set that ``reflexjax evaluate`` reproduces. Every seed's ``best_params.json`
 generation wall time up to then (an upper bound for the run alone: the other seeds share every call), and
 whether ``evaluate`` confirmed it; then the median wall time, once every seed is confirmed.
 
-With ``--stage-b CONFIG_B`` the search is two stages (as the shipped gait's: a coarse search model, then the
-results model): every seed that reached stage A's target continues in a second sweep of CONFIG_B started from
+With ``--stage-b CONFIG_B`` the search is two stages (as the MuJoCo-contact gait's split: a coarse search model,
+then the results model): every seed that reached stage A's target continues in a second sweep of CONFIG_B started from
 its stage-A gait, and only stage B's gait is confirmed; generations and wall times are the two stages' sums.
 
     python benchmarks/time_to_walk.py experiments/studies/time_to_walk_a.toml \

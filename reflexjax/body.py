@@ -57,7 +57,7 @@ class SolverSettings:
     contact_timeconst: float = 0.015
     contact_dampratio: float = 1.0
     friction: float = 0.9
-    contact: str = "mujoco"  # "mujoco" (soft contact constraints) or "paper" (spec §1.3 forces, reflexjax.ground)
+    contact: str = "paper"  # "paper" (spec §1.3 forces, reflexjax.ground) or "mujoco" (soft contact constraints)
     ground: gr.GroundParams = gr.GroundParams()  # constants of the paper ground
 
 

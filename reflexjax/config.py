@@ -50,7 +50,7 @@ class BodyCfg:
     contact_timeconst: float = 0.015
     contact_dampratio: float = 1.0  # [R] > 1: overdamped ground (a point pushed into a higher patch is not thrown)
     friction: float = 0.9
-    contact: str = "mujoco"  # "mujoco" (MuJoCo soft contact) or "paper" (spec §1.3 point forces, no solver)
+    contact: str = "paper"  # "paper" (spec §1.3 point forces, no solver) or "mujoco" (MuJoCo soft contact)
     # the paper ground's constants (spec §1.3; contact = "paper")
     ground_k_n: float = GroundParams.k_n  # N/m per point, normal stiffness
     ground_v_n_max: float = GroundParams.v_n_max  # m/s, normal relaxation speed
@@ -291,8 +291,13 @@ def config_from_params_meta(path: str | Path) -> Config | None:
 def from_recorded(data: dict[str, Any], source: str) -> Config:
     """A config an optimisation recorded as plain data (``config.json``, ``meta.config``), for evaluating
     its result: the search start (init_params) and a schedule's before/after files play no part then
-    (the parameters, and a schedule's whole sequence, are in the result), so their paths are dropped."""
+    (the parameters, and a schedule's whole sequence, are in the result), so their paths are dropped.
+
+    A recording names every key; one whose ``[body]`` has no ``contact`` predates that key and was made on
+    MuJoCo contact, so it is read as ``contact = "mujoco"`` (not as today's default, the paper ground)."""
     data = {k: dict(v) if isinstance(v, dict) else v for k, v in data.items()}
+    if isinstance(data.get("body"), dict):
+        data["body"].setdefault("contact", "mujoco")
     if isinstance(data.setdefault("controller", {}), dict):
         data["controller"]["init_params"] = "default"
     if isinstance(data.get("schedule"), dict):

@@ -47,9 +47,11 @@ def root() -> Path:
 
 @pytest.fixture(scope="session")
 def body3d():
-    from reflexjax.body import load_body
+    """The 3-D body on MuJoCo contact: its tests step bare ``mjx.step`` and compare with C MuJoCo, which
+    need MuJoCo's contacts (the paper ground's forces come from the rollout step, tests/test_ground.py)."""
+    from reflexjax.body import SolverSettings, load_body
 
-    return load_body("3d")
+    return load_body("3d", SolverSettings(contact="mujoco"))
 
 
 @pytest.fixture(scope="session")

@@ -236,7 +236,9 @@ def test_step_up_launch_depends_on_contact_damping(dampratio):
     dampratio 5 pushes it out at a few cm/s, as the paper's rate-limited spring (v_max 0.03 m/s, spec §1.3)."""
     from reflexjax.body import SolverSettings, load_mj_model
 
-    m = load_mj_model(settings=SolverSettings(timestep=0.0025, contact_dampratio=dampratio), xml=_STEP_XML)
+    m = load_mj_model(
+        settings=SolverSettings(timestep=0.0025, contact_dampratio=dampratio, contact="mujoco"), xml=_STEP_XML
+    )
     assert m.geom_solref[1, 1] == dampratio
     d = mujoco.MjData(m)
     for _ in range(800):  # 2 s: settle on the ground

@@ -65,3 +65,18 @@ def test_experiments_index_lists_every_config() -> None:
     index = (EXP / "README.md").read_text()
     missing = [_IDS[p] for p in _ALL if f"{_IDS[p]}.toml" not in index]
     assert not missing, f"experiments/README.md does not list {missing}"
+
+
+def test_the_ground_of_configs_and_recorded_results() -> None:
+    """The paper ground is the default; a result is evaluated on the ground it recorded, and a recording
+    whose ``[body]`` has no ``contact`` key is a MuJoCo-contact run."""
+    from reflexjax.body import SolverSettings
+
+    assert cfgmod.Config().body.contact == "paper" and SolverSettings().contact == "paper"
+    assert cfgmod.from_recorded({"body": {"variant": "3d"}}, "rec").body.contact == "mujoco"
+    assert cfgmod.from_recorded({"body": {"contact": "paper"}}, "rec").body.contact == "paper"
+    for result, ground in (("walk_1p2", "mujoco"), ("walk_1p2_paper_cpu", "paper"), ("rough_ramp", "mujoco")):
+        cfg = cfgmod.config_from_params_meta(EXP / "results" / result / "best_params.json")
+        assert cfg is not None and cfg.body.contact == ground, result
+    assert load_config(EXP / "shipped" / "walk_1p2.toml").body.contact == "mujoco"
+    assert load_config(EXP / "smoke" / "smoke.toml").body.contact == "paper"

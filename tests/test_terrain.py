@@ -95,7 +95,7 @@ def test_tiles_ground_height_and_boxes():
 def test_point_contact_boxes_and_pairing():
     """contact = "point": one box per foot sphere, its top at the ground under that sphere's centre (spec §1.3),
     centred under the sphere so that a patch edge is never a wall; each sphere collides with its own box only."""
-    from reflexjax.body import load_body
+    from reflexjax.body import SolverSettings, load_body
 
     ep, hp = map(jnp.asarray, tr.padded_tiles(GRID, 9))
     xy = jnp.asarray(
@@ -106,7 +106,7 @@ def test_point_contact_boxes_and_pairing():
     np.testing.assert_allclose(pos[..., :2], np.asarray(xy), atol=1e-6)  # under the sphere
     tops = pos[..., 2] + 0.5 * tr.TILE_DEPTH
     np.testing.assert_allclose(tops, [[0.05, 0.10, 0.05, 0.0], [0.25, 0.10, 0.15, 0.0]], atol=1e-6)
-    body = load_body("3d", tiles=True, tile_contact="point")
+    body = load_body("3d", SolverSettings(contact="mujoco"), tiles=True, tile_contact="point")
     m = body.mj_model
     assert body.tile_ids.shape == (2, 4)
     for leg in range(2):

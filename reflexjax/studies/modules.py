@@ -2,7 +2,7 @@
 
 Simulates steady flat walking (the floor plane) and rough terrain (terrain tiles) and reports the peak
 contribution of every reflex module M1–M10 to every muscle, beside the paper's. Method, windows and the numbers
-on the shipped gait: ``docs/experiments.md`` ("Module contributions and epidural stimulation").
+on the CPU-route and MuJoCo-contact gaits: ``docs/experiments.md`` ("Module contributions and epidural stimulation").
 """
 
 from __future__ import annotations

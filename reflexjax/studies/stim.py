@@ -3,7 +3,7 @@
 Splits one gait cycle of steady walking into phases; from the baseline's exact state at the start of each phase,
 **one** batched call runs a pulsed and an unpulsed world per phase (a 20 ms square pulse added to every afferent
 pathway) and reports each muscle's peak-to-peak activation change of the pulsed world against its control.
-Method and the numbers on the shipped gait: ``docs/experiments.md``.
+Method and the numbers on the CPU-route and MuJoCo-contact gaits: ``docs/experiments.md``.
 """
 
 from __future__ import annotations
@@ -49,10 +49,11 @@ _PAPER_STIM_MUSCLE = {
 
 # --- epidural pulse (spec §9.22): amplitude = fraction × typical range of each afferent signal ----------------------
 
-#: Typical range of each afferent signal entering the spinal cord during walking: the 5–95 % span in the shipped
-#: gait's walking after 2 s, median over muscles and legs, rounded (docs/experiments.md; ``stim`` writes the spans
-#: of the gait it runs beside them to ranges.csv). l̃ (l_opt), ṽ (l_opt/s), F̃ (F_max), load F̂ (m_HAT g), trunk
-#: pitch θ and tilt θ_f (rad) and their rates (rad/s); one value for all 22 muscles and both legs.
+#: Typical range of each afferent signal entering the spinal cord during walking: the 5–95 % span in the CPU-route
+#: gait's walking after 2 s (``experiments/results/walk_1p2_cpu/``), median over muscles and legs, rounded
+#: (docs/experiments.md; ``stim`` writes the spans of the gait it runs beside them to ranges.csv). l̃ (l_opt),
+#: ṽ (l_opt/s), F̃ (F_max), load F̂ (m_HAT g), trunk pitch θ and tilt θ_f (rad) and their rates (rad/s); one value
+#: for all 22 muscles and both legs.
 TYPICAL_RANGE: dict[str, float] = {
     "lce": 0.3,
     "vce": 3.0,
