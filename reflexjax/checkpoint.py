@@ -67,6 +67,8 @@ class RunState:
     target_wall_s: float | None = None
     objective_changes: tuple[dict[str, Any], ...] | None = None
     config_changes: tuple[dict[str, Any], ...] | None = None
+    best_history: tuple[float, ...] | None = None  # best cost so far after each of the last stop_window + 1 gens
+    stop_reason: str | None = None  # the convergence rule that ended the run ("sigma", "stalled")
     extra: dict[str, Any] = dataclasses.field(default_factory=dict)
     key_order: tuple[str, ...] = dataclasses.field(default=(), compare=False, repr=False)
 
@@ -96,7 +98,7 @@ class RunState:
         names = {f.name for f in dataclasses.fields(cls)} - {"extra", "key_order"}
         known = {k: v for k, v in rec.items() if k in names}
         try:
-            for k in ("best_params", "mean", "devices", "objective_changes", "config_changes"):
+            for k in ("best_params", "mean", "devices", "objective_changes", "config_changes", "best_history"):
                 if known.get(k) is not None:
                     known[k] = tuple(known[k])
             if known.get("top_params") is not None:

@@ -23,6 +23,7 @@ from reflexjax import delay as dl
 from reflexjax.body import CONTACT_KINDS, InitialCondition, SolverSettings
 from reflexjax.errors import UserError
 from reflexjax.ground import GroundParams
+from reflexjax.params import free_indices
 from reflexjax.terrain import TerrainCfg
 
 STRATEGIES = ("cma_es", "sep_cma_es", "open_es")
@@ -128,6 +129,11 @@ class OptCfg:
     stop_at_target: bool = False  # end at the first generation whose best is steady within target_speed_tol
     target_speed_tol: float = 0.0  # m/s: stop_at_target's in-batch tolerance (0 = final_speed_tol); a margin
     # inside final_speed_tol keeps the single-world re-evaluation (other batch shape, device) in the band
+    free: tuple[str, ...] = ()  # parameter and group names CMA-ES searches; the others keep the start's values
+    # (() = all 82)
+    stop_sigma: float = 0.0  # end after the first generation whose σ (mean step size) is below this (0 = off)
+    stop_window: int = 0  # end once the best cost so far has improved by at most stop_tol over this many
+    stop_tol: float = 0.0  # generations (absolute cost units; stop_window 0 = off)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -190,7 +196,17 @@ def _closest(name: str, options) -> str:
     return f" (did you mean '{m[0]}'?)" if m else ""
 
 
-def _typed(value: Any, default: Any, where: str) -> Any:
+#: (section, key) of the keys that hold a list of strings (every other list holds numbers)
+STRING_LISTS = {("optimizer", "free")}
+
+
+def _typed(value: Any, default: Any, where: str, strings: bool = False) -> Any:
+    if strings:
+        if not isinstance(value, list) or any(not isinstance(v, str) for v in value):
+            raise UserError(f"{where}: expected a list of strings, got {_short(value)}")
+        if len(value) > 1000:
+            raise UserError(f"{where}: at most 1000 names, got {len(value)}")
+        return tuple(value)
     if isinstance(default, tuple):
         if not isinstance(value, list) or any(isinstance(v, bool) or not isinstance(v, int | float) for v in value):
             raise UserError(f"{where}: expected a list of numbers, got {_short(value)}")
@@ -253,7 +269,9 @@ def check_data(data: dict[str, Any], source: str) -> dict[str, dict[str, Any]]:
         for key, value in body.items():
             if key not in names:
                 raise UserError(f"{source}: unknown key '{key}' in [{sec}]{_closest(key, names)}")
-            vals[key] = _typed(value, getattr(defaults, key), f"{source}: [{sec}] {key}")
+            vals[key] = _typed(
+                value, getattr(defaults, key), f"{source}: [{sec}] {key}", strings=(sec, key) in STRING_LISTS
+            )
         sections[sec] = vals
     return sections
 
@@ -412,6 +430,22 @@ def validate(cfg: Config, base_dir: Path | None = None) -> None:
         bad("optimizer", "final_speed_tol", f"must be in (0, 10] m/s, got {o.final_speed_tol}")
     if not 0 < o.learning_rate <= 10:
         bad("optimizer", "learning_rate", f"must be in (0, 10], got {o.learning_rate}")
+    if not isinstance(o.free, tuple) or any(not isinstance(x, str) for x in o.free):
+        bad("optimizer", "free", f"must be a list of parameter or group names, got {o.free!r}")
+    try:
+        free_indices(o.free)
+    except ValueError as err:
+        bad("optimizer", "free", str(err))
+    if not 0 <= o.stop_sigma < o.sigma0:
+        bad("optimizer", "stop_sigma", f"must be in [0, sigma0 = {o.sigma0:g}) (0 = off), got {o.stop_sigma}")
+    if o.stop_sigma > 0 and o.strategy == "open_es":
+        bad("optimizer", "stop_sigma", "cannot end an open_es run (its σ stays sigma0); set it to 0")
+    if not 0 <= o.stop_window <= 10**4:
+        bad("optimizer", "stop_window", f"must be in [0, 10^4] generations (0 = off), got {o.stop_window}")
+    if not 0 <= o.stop_tol <= 1e6:
+        bad("optimizer", "stop_tol", f"must be a cost difference in [0, 1e6], got {o.stop_tol}")
+    if o.stop_tol > 0 and o.stop_window == 0:
+        bad("optimizer", "stop_tol", "has no effect without stop_window > 0 (the generations it looks back over)")
     if e.cost not in ("eqn1", "turn", "heading"):
         bad("evaluation", "cost", f"must be 'eqn1', 'turn' or 'heading', got {e.cost!r}")
     if not 0 <= e.heading_tgt <= 180:

@@ -4,6 +4,11 @@ A generation is ``ask → clip to bounds → one batched rollout of the whole po
 tell``, compiled once. The host loop only logs, checkpoints (orbax) and handles IPOP/BIPOP restarts.
 Keys are derived as ``fold_in(seed_key, restart, generation)``, so a resumed run reproduces exactly
 the generations an uninterrupted run would have produced.
+
+With ``[optimizer] free`` CMA-ES searches only the named coordinates (of every set: both legs, every
+transition step); :meth:`Optimizer.expand` puts a search vector back into the start vector, so that
+everything a run stores or writes (host.json, best_params.json, the final candidates) is a whole parameter
+vector.
 """
 
 from __future__ import annotations
@@ -62,6 +67,22 @@ def as_raw(x: np.ndarray | jax.Array, asymmetric: bool):
     if asymmetric:
         return x.reshape(*x.shape[:-1], 2, prm.N_PARAMS)
     return x
+
+
+def free_names(free: tuple[str, ...] | list[str]) -> list[str]:
+    """The parameter names ``[optimizer] free`` makes searchable, in code order; ``[]`` when all 82 are."""
+    idx = prm.free_indices(tuple(free))
+    return [] if len(idx) in (0, prm.N_PARAMS) else [prm.NAMES[i] for i in idx]
+
+
+def free_coords(cfg: Config, dimensions: int) -> np.ndarray | None:
+    """The coordinates of a whole search vector of ``dimensions`` = sets · 82 that CMA-ES searches under
+    ``[optimizer] free`` (the free parameters of every set, set after set), or None when all are searched."""
+    names = free_names(cfg.optimizer.free)
+    if not names:
+        return None
+    idx = np.array([prm.INDEX[n] for n in names])
+    return np.concatenate([s * prm.N_PARAMS + idx for s in range(dimensions // prm.N_PARAMS)])
 
 
 def make_strategy(cfg: Config, population: int, x0: jax.Array):
@@ -134,7 +155,11 @@ class Optimizer:
             if before.ndim != 1 or after.ndim != 1:
                 raise UserError(f"{cfg.source}: [schedule] before/after must be symmetric sets of 82")
             self._ends = (before, after)
-        self.x0 = jnp.asarray(initial_raw(cfg), jnp.float32)
+        #: the whole start vector (D,) = (sets · 82,); ``x0`` is its searched part
+        self._start64 = initial_raw(cfg)
+        self.start_raw = jnp.asarray(self._start64, jnp.float32)
+        self.free = free_coords(cfg, int(self.start_raw.shape[0]))
+        self.x0 = self.start_raw if self.free is None else self.start_raw[self.free]
         self.v_tgt = cfg.evaluation.v_tgt
         self._strats: dict[int, Any] = {}
         self._gen_fns: dict[int, Any] = {}
@@ -146,21 +171,42 @@ class Optimizer:
         return self._strats[population]
 
     def ask(self, population: int, state, key):
-        """Sample and clip a population (P, D); returns (key for tell, population, state)."""
+        """Sample and clip a population (P, d); returns (key for tell, population, state)."""
         strat, sparams = self.strategy(population)
         k_ask, k_tell = jax.random.split(key)
         pop, state = strat.ask(k_ask, state, sparams)
-        pop = prm.clip_raw(self._split(pop)).reshape(pop.shape)
-        return k_tell, pop, state
+        return k_tell, self.clip(pop), state
+
+    def clip(self, x):
+        """Search vectors (…, d) clipped to the bounds of the parameters they hold."""
+        full = self.expand(x)
+        return self.project(prm.clip_raw(self._split(full)).reshape(full.shape))
+
+    def expand(self, x):
+        """Search vectors (…, d) → whole vectors (…, D): the start vector with the free coordinates replaced
+        (the identity when all are free)."""
+        if self.free is None:
+            return x
+        x = jnp.asarray(x)
+        full = jnp.broadcast_to(self.start_raw.astype(x.dtype), (*x.shape[:-1], self.start_raw.shape[0]))
+        return full.at[..., self.free].set(x)
+
+    def project(self, x):
+        """Whole vectors (…, D) → their searched coordinates (…, d) (the identity when all are free)."""
+        return x if self.free is None else jnp.asarray(x)[..., self.free]
 
     def _split(self, x):
-        """Search vectors (…, D) → (…, 82) / (…, 2, 82) / (…, steps, 82)."""
+        """Whole vectors (…, D) → (…, 82) / (…, 2, 82) / (…, steps, 82)."""
         if self.sched is not None:
             return x.reshape(*x.shape[:-1], self.sched.steps, prm.N_PARAMS)
         return as_raw(x, self.asym)
 
     def params_of(self, x):
-        """Search vectors (…, D) → the parameters a world runs: for a [schedule] the whole sequence
+        """Search vectors (…, d) → the parameters a world runs (:meth:`full_params` of :meth:`expand`)."""
+        return self.full_params(self.expand(x))
+
+    def full_params(self, x):
+        """Whole vectors (…, D) → the parameters a world runs: for a [schedule] the whole sequence
         (…, steps + 2, 82) = before, the transition sets, after."""
         raw = self._split(x)
         if self.sched is None:
@@ -264,10 +310,12 @@ class Optimizer:
             "seed": self.cfg.run.seed,
             "strategy": o.strategy,
             "dimensions": int(np.size(self.x0)),
+            "free": free_names(o.free),
         }
 
     def _check_settings(self, run: RunState) -> None:
-        """Refuse to resume a run whose population, seed, strategy or dimensions differ from the checkpoint's."""
+        """Refuse to resume a run whose population, seed, strategy, dimensions or free parameters differ from
+        the checkpoint's."""
         old = dict(run.settings or {})
         if not old:  # a checkpoint from before settings were recorded: the run's config.json
             try:
@@ -280,6 +328,7 @@ class Optimizer:
             except (OSError, ValueError, KeyError, TypeError):
                 old = {}
             old["dimensions"] = len(run.best_params)
+        old.setdefault("free", [])  # recorded before [optimizer] free existed: all 82 were searched
         new = self.settings()
         diff = [f"{k} {old[k]!r} -> {new[k]!r}" for k in new if k in old and old[k] != new[k]]
         if diff:
@@ -327,7 +376,7 @@ class Optimizer:
             population=o.population,
             gen_in_restart=0,
             best_cost=float("inf"),
-            best_params=tuple(np.asarray(self.x0).tolist()),
+            best_params=tuple(np.asarray(self.start_raw).tolist()),
             wall_s=0.0,
             settings=self.settings(),
         )
@@ -342,6 +391,7 @@ class Optimizer:
                 run = self._note_changes(run)
                 if run.settings is None:
                     run = dataclasses.replace(run, settings=self.settings())
+                run = self._recheck_stop(run, state)
             elif rf.started(self.out):
                 raise rf.FolderError(
                     f"{self._ckpt_path()}: no intact checkpoint to resume from, but the run has "
@@ -374,6 +424,7 @@ class Optimizer:
                 run,
                 best_cost=float("inf"),
                 best_restart_cost=float("inf"),
+                best_history=None,
                 objective_changes=(*(run.objective_changes or ()), {"generation": run.generation, "changed": changed}),
             )
         other = setting_changes(rec, self.cfg.to_dict())
@@ -390,33 +441,74 @@ class Optimizer:
 
     def record(self, run: RunState, state, pop, fit, summ, wall: float, total: int) -> tuple[RunState, Any, GenStats]:
         """Log one finished generation, maybe restart, maybe checkpoint; returns (run state, strategy state,
-        stats). In a sweep ``wall`` is the whole batched generation's wall time, shared by all its runs."""
+        stats). In a sweep ``wall`` is the whole batched generation's wall time, shared by all its runs.
+
+        The log line of the generation that ends the run names why (``"stop"``, :meth:`stop_reason`)."""
         fit = np.asarray(fit)
         stats = self._stats(run.generation + 1, run.restart, state, pop, fit, summ, wall)
         i = int(np.argmin(fit))
         better = fit[i] < run.best_cost
         devices = run.devices or ()
+        full = np.asarray(self.expand(pop))
         run = dataclasses.replace(
             run,
             generation=run.generation + 1,
             gen_in_restart=run.gen_in_restart + 1,
             wall_s=run.wall_s + wall,
             best_cost=float(fit[i]) if better else run.best_cost,
-            best_params=tuple(np.asarray(pop[i]).tolist()) if better else run.best_params,
-            top_params=tuple(map(tuple, np.asarray(pop)[np.argsort(fit)[:3]].tolist())),
-            mean=tuple(np.asarray(state.mean).tolist()),
+            best_params=tuple(full[i].tolist()) if better else run.best_params,
+            top_params=tuple(map(tuple, full[np.argsort(fit)[:3]].tolist())),
+            mean=tuple(np.asarray(self.expand(state.mean)).tolist()),
             devices=devices if stats.device in devices else (*devices, stats.device),
         )
-        rf.append_line(self.out / LOG_NAME, json.dumps(dataclasses.asdict(stats)))
+        window = self.cfg.optimizer.stop_window
+        if window > 0:  # the best cost so far after each of the last stop_window + 1 generations
+            run = dataclasses.replace(run, best_history=(*(run.best_history or ()), run.best_cost)[-(window + 1) :])
         run, restarted = self._maybe_restart(run, stats)
         if restarted:
-            state = self.init_state(run.population, run.restart, jnp.asarray(run.best_params))
+            state = self.init_state(run.population, run.restart, self.project(jnp.asarray(run.best_params)))
         hit = self.cfg.optimizer.stop_at_target and run.target_generation is None and self.at_target(stats)
         if hit:  # the population/generation split study (issue 5): how long to the first target gait
             run = dataclasses.replace(run, target_generation=run.generation, target_wall_s=run.wall_s)
-        if run.generation % self.cfg.optimizer.checkpoint_every == 0 or run.generation == total or hit:
+        rule = None if hit else self.rule_met(run, None if restarted else stats.sigma)
+        if rule is not None:
+            run = dataclasses.replace(run, stop_reason=rule)
+        line = dataclasses.asdict(stats)
+        reason = self.stop_reason(run, total)
+        if reason is not None:
+            line["stop"] = reason
+        rf.append_line(self.out / LOG_NAME, json.dumps(line))
+        if run.generation % self.cfg.optimizer.checkpoint_every == 0 or run.generation == total or reason is not None:
             self.save_checkpoint(run, state)
         return run, state, stats
+
+    def rule_met(self, run: RunState, sigma: float | None) -> str | None:
+        """The convergence rule a run meets after its last generation, or None: ``"sigma"`` when the step
+        size ``sigma`` (the logged mean σ; None after a restart) is below ``stop_sigma``, ``"stalled"`` when
+        the best cost so far is at most ``stop_tol`` lower than ``stop_window`` generations earlier."""
+        o = self.cfg.optimizer
+        if o.stop_sigma > 0 and sigma is not None and sigma < o.stop_sigma:
+            return "sigma"
+        hist = run.best_history or ()
+        if o.stop_window > 0 and len(hist) > o.stop_window and hist[-o.stop_window - 1] - hist[-1] <= o.stop_tol:
+            return "stalled"
+        return None
+
+    def _recheck_stop(self, run: RunState, state) -> RunState:
+        """A resumed run's convergence stop under the current config: a rule met at the checkpoint still
+        holds (no more generations), one switched off or loosened since lets the run go on (one line)."""
+        if run.stop_reason is None or run.target_generation is not None:
+            return run
+        fresh = run.restart > 0 and run.gen_in_restart == 0  # a restart's new state: its σ is sigma0
+        rule = self.rule_met(run, None if fresh else float(np.mean(np.asarray(state.std))))
+        if rule != run.stop_reason:
+            print(
+                f"{self.out.name}: stopped at generation {run.generation} ({run.stop_reason}); "
+                + ("the current config goes on" if rule is None else f"now {rule}"),
+                file=sys.stderr,
+            )
+            run = dataclasses.replace(run, stop_reason=rule)
+        return run
 
     def at_target(self, stats: GenStats) -> bool:
         """The generation's best individual walks steadily (branch (c) of eqn (1) in every scenario) within
@@ -426,9 +518,19 @@ class Optimizer:
         return bool(stats.best < C0) and abs(stats.best_speed - self.v_tgt) <= tol
 
     @staticmethod
+    def stop_reason(run: RunState, total: int) -> str | None:
+        """Why the run has ended, or None while it goes on: ``"target"`` (``stop_at_target``), ``"sigma"`` or
+        ``"stalled"`` (``stop_sigma``, ``stop_window``; :meth:`rule_met`), ``"generations"`` (all run)."""
+        if run.target_generation is not None:
+            return "target"
+        if run.stop_reason is not None:
+            return run.stop_reason
+        return "generations" if run.generation >= total else None
+
+    @staticmethod
     def done(run: RunState, total: int) -> bool:
-        """All generations run, or the target reached under ``stop_at_target``."""
-        return run.generation >= total or run.target_generation is not None
+        """All generations run, the target reached under ``stop_at_target``, or a convergence rule met."""
+        return Optimizer.stop_reason(run, total) is not None
 
     def run(
         self,
@@ -471,7 +573,7 @@ class Optimizer:
                         fit = np.asarray(jax.block_until_ready(fit))
                         wall = time.perf_counter() - t0
                         run, state, stats = self.record(run, state, pop, fit, summ, wall, total)
-                        bar.update(stats, run.best_cost)
+                        bar.update(stats, run.best_cost, self.stop_reason(run, total))
                         done_here += 1
                         if stop.signal is not None and not self.done(run, total):
                             self.save_checkpoint(run, state)
@@ -487,7 +589,11 @@ class Optimizer:
                     bar.close()
                 if stop.signal is None and self.done(run, total):
                     if not finish:
-                        return {"generations": run.generation, "finished": False}
+                        return {
+                            "generations": run.generation,
+                            "finished": False,
+                            "stop_reason": self.stop_reason(run, total),
+                        }
                     try:
                         return self.finish(run, state, stop)
                     except Interrupted:
@@ -495,12 +601,12 @@ class Optimizer:
         finally:
             self.release()
         if stop.signal is not None:  # checkpointed; a finished run's final selection waits for --resume
-            out = {"interrupted_at": run.generation, "signal": stop.signal}
+            out = {"interrupted_at": run.generation, "signal": stop.signal, "stop_reason": "signal"}
             if self.done(run, total):
                 out["final_selection"] = "pending"
             return out
         if out_of_time:  # checkpointed
-            return {"interrupted_at": run.generation, "time_limit_s": time_limit}
+            return {"interrupted_at": run.generation, "time_limit_s": time_limit, "stop_reason": "time-limit"}
         return {"interrupted_at": run.generation}
 
     def release(self) -> None:
@@ -580,15 +686,16 @@ class Optimizer:
         o, e = self.cfg.optimizer, self.cfg.evaluation
         rollout = self.final_rollout()
         fn = rollout.make_batch_fn()
+        # every candidate a whole vector (D,): host.json holds whole vectors, samples are expanded
         cands = [("best_so_far", run.best_params), ("mean", run.mean)]
         if self.sched is not None:  # the search's start: for init_params = after, the direct switch
-            cands.append(("start", np.asarray(self.x0)))
+            cands.append(("start", np.asarray(self.start_raw)))
         cands += [(f"last_generation_{i}", p) for i, p in enumerate(run.top_params or ())]
         if state is not None and o.final_samples > 0:
             strat, sparams = self.strategy(run.population)
             for k in range(o.final_samples):
                 pop, _ = strat.ask(jax.random.key(1000 + k), state, sparams)
-                pop = np.asarray(prm.clip_raw(self._split(pop))).reshape(pop.shape)
+                pop = np.asarray(self.expand(self.clip(pop)))
                 cands += [(f"sample{k}_{i}", p) for i, p in enumerate(pop)]
         every = o.final_scenarios == "all" and self.n_scen > 1
         if every:  # the run's S scenarios, for the final rollout's tile and obstacle counts
@@ -601,7 +708,7 @@ class Optimizer:
                 raise Interrupted(stop.signal)
             if p is None:
                 continue
-            raw = np.asarray(self.params_of(jnp.asarray(p, jnp.float32)))
+            raw = np.asarray(self.full_params(jnp.asarray(p, jnp.float32)))
             s = evaluate_raw(rollout, raw, fn)
             c = float(self.cost(jax.tree.map(jnp.asarray, s)))
             ok = bool(s.steady) and abs(float(s.speed) - self.v_tgt) <= o.final_speed_tol
@@ -636,6 +743,20 @@ class Optimizer:
         _, raw, s, name = min(scored, key=lambda t: t[0])
         return raw, s, name, rows
 
+    def exact_fixed(self, raw: np.ndarray) -> np.ndarray:
+        """Parameters to write, (82,) / (2, 82) / (steps + 2, 82), with the fixed coordinates of a ``free``
+        subset set back to the start's own (float64) values: the float32 values the worlds ran round from them,
+        so the written file differs from the start in the free parameters only."""
+        if self.free is None:
+            return raw
+        out = np.array(raw, dtype=np.float64)
+        rows = slice(1, -1) if self.sched is not None else slice(None)  # a schedule's before/after: not searched
+        flat = out[rows].reshape(-1)  # the whole vector (D,) of the searched sets
+        fixed = np.setdiff1d(np.arange(flat.size), self.free)
+        flat[fixed] = self._start64[fixed]
+        out[rows] = flat.reshape(out[rows].shape)
+        return out
+
     def final_rollout(self) -> Rollout:
         """The rollout ``reflexjax evaluate`` builds for this config (the run's own, not a sweep's)."""
         if not self.shared:
@@ -648,6 +769,7 @@ class Optimizer:
         """The final selection; writes best_params.json and summary.json (atomically, in that order)."""
         e = self.cfg.evaluation
         best, s, chosen, rows = self.select_final(run, state, stop)
+        best = self.exact_fixed(best)
         changes = {"objective_changes": run.objective_changes, "config_changes": run.config_changes}
         meta = {
             "source": "reflexjax optimize",
@@ -674,6 +796,7 @@ class Optimizer:
             "optimisation_devices": list(run.devices or ()),
             "final_selection_device": device_name(),
             "config": self.cfg.source,
+            "stop_reason": self.stop_reason(run, run.generation),  # after done(): "generations" if no rule
             "best_cost_during_run": run.best_cost,
             "selected_candidate": chosen,
             "final_scenarios": self.cfg.optimizer.final_scenarios if self.n_scen > 1 else "first",
@@ -785,7 +908,7 @@ _UNRECORDED = {
     ("body", "muscle_unroll"),
 }
 # keys a resume may not change (checked against the checkpoint by Optimizer._check_settings)
-_FIXED = {("optimizer", "population"), ("run", "seed"), ("optimizer", "strategy")}
+_FIXED = {("optimizer", "population"), ("run", "seed"), ("optimizer", "strategy"), ("optimizer", "free")}
 
 
 def setting_changes(old_config: Path, new: dict[str, Any]) -> dict[str, tuple[Any, Any]]:
@@ -883,19 +1006,21 @@ class _Progress:
             self.p.start()
             self.task = self.p.add_task("opt", total=total, completed=start, info="")
 
-    def update(self, s: GenStats, best_so_far: float) -> None:
+    def update(self, s: GenStats, best_so_far: float, stop: str | None = None) -> None:
+        """Show one finished generation; ``stop``: why the run ends with it."""
         info = (
             f"best {best_so_far:.4g} med {s.median:.4g} σ {s.sigma:.3g} fell {s.fallen}/{s.population} "
             f"steady {s.steady} v {s.best_speed:.2f}"
         )
+        end = "" if stop is None else f" stop: {stop}"
         if self.tty:
-            self.p.update(self.task, completed=s.generation, info=info)
+            self.p.update(self.task, completed=s.generation, info=info + end)
         else:
             el = time.perf_counter() - self.t0
             rate = el / max(s.generation - self.start, 1)
             eta = rate * (self.total - s.generation)
             print(
-                f"gen {s.generation}/{self.total} {info} wall {s.wall_s:.2f}s eta {eta:.0f}s",
+                f"gen {s.generation}/{self.total} {info} wall {s.wall_s:.2f}s eta {eta:.0f}s{end}",
                 file=sys.stderr,
                 flush=True,
             )

@@ -73,6 +73,7 @@ __all__ = [
     "clip_raw",
     "default_raw",
     "format_table",
+    "free_indices",
     "load_json",
     "phi_clr_from_lclr",
     "physical_values",
@@ -339,6 +340,33 @@ SCALE = np.array([p.scale for p in PARAMS])  # raw → printed unit (§6.2 value
 SI_SCALE = np.array([p.scale * p.si_factor * p.sign for p in PARAMS])
 LOWER = np.array([p.lower for p in PARAMS])
 UPPER = np.array([p.upper for p in PARAMS])
+
+
+def free_indices(entries: Sequence[str]) -> tuple[int, ...]:
+    """The 0-based positions (code order) of the parameters that ``entries`` name: parameter names and group
+    names (:data:`GROUPS`, which no parameter name equals); every position once. Raises ``ValueError`` with a
+    short reason (an unknown name, with the closest one; an entry listed twice; a parameter whose group is
+    listed too). ``()`` names nothing: the caller reads it as "all 82"."""
+    picked: dict[int, str] = {}
+    seen: set[str] = set()
+    for e in entries:
+        if e in seen:
+            raise ValueError(f"lists {e!r} twice")
+        seen.add(e)
+        if e in GROUPS:
+            idx = [i for i, p in enumerate(PARAMS) if p.group == e]
+        elif e in INDEX:
+            idx = [INDEX[e]]
+        else:
+            close = difflib.get_close_matches(str(e), (*NAMES, *GROUPS), n=1)
+            hint = f" (did you mean '{close[0]}'?)" if close else ""
+            raise ValueError(f"has {e!r}, which is neither a parameter nor a group {GROUPS}{hint}")
+        for i in idx:
+            if i in picked:
+                raise ValueError(f"lists {NAMES[i]!r} twice (by {picked[i]!r} and {e!r})")
+            picked[i] = e
+    return tuple(sorted(picked))
+
 
 _S0ST_IDX = np.array([INDEX[f"S0st_{m}"] for m in MUSCLES])
 _S0SW_IDX = np.array([INDEX[f"S0sw_{m}"] for m in MUSCLES])

@@ -292,7 +292,8 @@ class Sweep:
                     run_states[i], states[i], stats = self.opts[i].record(
                         run_states[i], st, pop, fit, summ, wall, self.runs[i].generations
                     )
-                    line.append(f"{name} {stats.best:.4g}/{stats.steady}s")
+                    why = Optimizer.stop_reason(run_states[i], self.runs[i].generations)
+                    line.append(f"{name} {stats.best:.4g}/{stats.steady}s" + (f" stop: {why}" if why else ""))
                 except rf.FolderError:  # a full disk or a read-only folder stops the sweep (checkpoints intact)
                     raise
                 except Exception as err:  # a host-side failure of one run never stops the others
@@ -355,6 +356,7 @@ class Sweep:
                             "cost",
                             "generations",
                             "population",
+                            "stop_reason",
                         )
                     },
                 }

@@ -50,7 +50,7 @@ def test_sigterm_checkpoints_and_resume_loses_nothing(smoke_runs, smoke_cfg, smo
 
     opt.record = record_then_signal
     before = signal.getsignal(signal.SIGTERM)
-    assert opt.run(progress=False) == {"interrupted_at": 1, "signal": "SIGTERM"}
+    assert opt.run(progress=False) == {"interrupted_at": 1, "signal": "SIGTERM", "stop_reason": "signal"}
     assert signal.getsignal(signal.SIGTERM) is before  # handlers restored
     # generation 0 (written at the start) and generation 1 (the stop)
     assert [p.name for p in sorted((tmp_path / "checkpoints").glob("gen_*"))] == ["gen_000000", "gen_000001"]

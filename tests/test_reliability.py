@@ -552,7 +552,7 @@ def test_time_limit_checkpoints_and_resume_gives_the_uninterrupted_result(refere
     out = tmp_path / "run"
     opt = _optimizer(cfg, out, smoke_rollout)
     res = opt.run(progress=False, time_limit=1e-6)
-    assert res == {"interrupted_at": 1, "time_limit_s": 1e-6}
+    assert res == {"interrupted_at": 1, "time_limit_s": 1e-6, "stop_reason": "time-limit"}
     assert (out / "checkpoints" / "gen_000001").is_dir() and len(_log(out)) == 1
     assert not (out / "best_params.json").exists()
     res = opt.run(resume=True, progress=False, time_limit=3600.0)  # the same compiled generation
