@@ -1,5 +1,5 @@
 """``reflexjax`` command line: info, params, optimize, sweep, evaluate, report, render, demo, robustness,
-analyse, stim.
+analyse, stim, results.
 
 Every error a user can cause prints one line to stderr and exits with code 2 (never a traceback).
 """
@@ -210,14 +210,10 @@ def _cmd_sweep(a: argparse.Namespace) -> int:
 
 
 def _cmd_evaluate(a: argparse.Namespace) -> int:
-    from reflexjax.evaluate import build_rollout, evaluate_raw, evaluation_summary, load_run
+    from reflexjax.evaluate import evaluate_run, load_run
 
     _check_duration(a.duration)
-    raw, cfg, _ = load_run(a.params, a.config)
-    ro = build_rollout(cfg, duration=a.duration)
-    s = evaluate_raw(ro, raw)
-    res = evaluation_summary(s, cfg.evaluation)
-    res["metabolic_model"] = cfg.evaluation.metabolic
+    res = evaluate_run(load_run(a.params, a.config), a.duration)
     res["params"] = a.params
     if a.json:
         print(json.dumps(res))
@@ -335,7 +331,7 @@ def build_parser() -> argparse.ArgumentParser:
     q.add_argument("--out", default="out/demo")
     q.add_argument("--duration", type=float, default=20.0)
     q.set_defaults(fn=_cmd_demo)
-    for mod in ("robustness", "analysis"):
+    for mod in ("robustness", "analysis", "results"):
         import importlib
 
         try:

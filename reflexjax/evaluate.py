@@ -3,8 +3,9 @@
 Every verb that simulates goes through this layer: :func:`load_run` picks the parameters and the config
 of a run, :func:`build_rollout` turns the config into a :class:`~reflexjax.rollout.Rollout`,
 :func:`evaluate_raw` scores one parameter set with the batched world function (as the optimiser does),
-:func:`evaluation_summary` writes the JSON record of ``reflexjax evaluate``, and :func:`run_trace`
-records one world's signals for the studies (report, render, demo).
+:func:`evaluation_summary` writes the JSON record of ``reflexjax evaluate`` (:func:`evaluate_run`: the whole
+command for a loaded run), and :func:`run_trace` records one world's signals for the studies (report, render,
+demo).
 """
 
 from __future__ import annotations
@@ -219,6 +220,15 @@ def summary_dict(
 def evaluation_summary(s: Summary, e: EvalCfg) -> dict[str, Any]:
     """``summary_dict`` scored with the config's ``[evaluation]`` (cost kind, yaw weight, heading, min_distance)."""
     return summary_dict(s, e.v_tgt, e.cost, e.yaw_weight, e.heading_tgt, e.min_distance)
+
+
+def evaluate_run(run: LoadedRun, duration: float | None = None) -> dict[str, Any]:
+    """The record ``reflexjax evaluate --json`` prints for a loaded run (without its ``params`` key): the
+    config's rollout (``duration`` overrides its length), one world, scored with its ``[evaluation]``."""
+    ro = build_rollout(run.cfg, duration=duration)
+    res = evaluation_summary(evaluate_raw(ro, run.raw), run.cfg.evaluation)
+    res["metabolic_model"] = run.cfg.evaluation.metabolic
+    return res
 
 
 # --- traced runs --------------------------------------------------------------------------------------------

@@ -4,5 +4,6 @@
 * ``render``: the MP4 of a traced run
 * ``robustness``: rough-terrain survival and pelvis pushes (Table 1; docs/robustness.md)
 * ``analysis``: reflex-module contributions and epidural stimulation (Figs 6, 8; docs/experiments.md)
+* ``results``: the behaviour table of spec §8 from result folders (docs/results_table.md)
 * ``output``: what they share: output folders, CSV, figures, "ours beside the paper" numbers
 """
