@@ -30,6 +30,10 @@
 #                          jax.profiler trace summarised into trace_summary.json), then (unless NO_ROUGH is set) the paper-ground rough-terrain gait (optimize
 #                          experiments/rough_ramp_paper.toml from the steady paper-ground gait, resumes from
 #                          runs/rough_ramp_paper) until the limit; tar xzf rough_ramp_paper.tgz at the repo root
+#   repertoire             the repertoire campaign (experiments/repertoire/repertoire.toml: every steady behaviour on
+#                          the paper ground, one sweep), until the limit, resuming from runs/repertoire or the committed
+#                          experiments/results/repertoire; tar xzf repertoire.tgz -C experiments/results
+#   paper+repertoire       paper without the rough stage, then repertoire
 #   ttw                    benchmarks/time_to_walk.py: 4 seeds of experiments/studies/time_to_walk_a.toml (paper ground,
 #                          public vector, population 64) then time_to_walk_b.toml, until the limit (resumes from
 #                          runs/time_to_walk on a warm machine); tar xzf time_to_walk.tgz at the repo root
@@ -131,6 +135,14 @@ paper() {  # at most 8 files come back: the stderr of every step goes to paper.e
   echo "rough optimize rc=$?"; grep -v warp $OUT/paper.err | tail -3
   tar czf $OUT/rough_ramp_paper.tgz runs/rough_ramp_paper
 }
+repertoire() {  # resumes from runs/repertoire, else from the committed experiments/results/repertoire
+  [ ! -d runs/repertoire ] && [ -d experiments/results/repertoire ] && mkdir -p runs && cp -r experiments/results/repertoire runs/
+  resume=""; [ -d runs/repertoire ] && resume="--resume"
+  timeout -s TERM -k 40 $((limit - SECONDS)) python -m reflexjax.cli sweep experiments/repertoire/repertoire.toml \
+    --out runs/repertoire --no-finish --time-limit $((limit - SECONDS - 60)) $resume > $OUT/repertoire.json 2> $OUT/repertoire.err
+  echo "repertoire sweep rc=$?"; grep -v warp $OUT/repertoire.err | tail -3
+  tar czf $OUT/repertoire.tgz -C runs repertoire  # extract with: tar xzf repertoire.tgz -C experiments/results
+}
 ttw() {
   python benchmarks/time_to_walk.py experiments/studies/time_to_walk_a.toml --stage-b experiments/studies/time_to_walk_b.toml \
     --out runs/time_to_walk --population 64 --time-limit $((limit - 60)) > $OUT/ttw.md 2> $OUT/ttw.err
@@ -149,6 +161,8 @@ case $job in
   robust) robust ;;
   robust_par) robust_par ;;
   paper) paper ;;
+  paper+repertoire) NO_ROUGH=1 paper; repertoire ;;
+  repertoire) repertoire ;;
   ttw) ttw ;;
   split+rough) split; limit=$((limit - SECONDS)); rough ;;
 esac
