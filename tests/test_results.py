@@ -95,7 +95,7 @@ def test_missing_folder_is_a_row(tmp_path):
     (row,) = json.loads(r.stdout)["rows"]
     assert row["status"] == "no result yet" and row["target_met"] is None
     md = (tmp_path / "out" / "results.md").read_text()
-    assert "| walking | steady | steady | no result yet | — |" in md
+    assert "| walking | – | steady | steady | no result yet | — |" in md
 
 
 def test_replace_section_keeps_the_text_around_it():
@@ -208,6 +208,7 @@ def test_rows_equal_reflexjax_evaluate(tmp_path):
     assert ev.returncode == 0, ev.stderr
     assert rows["final"]["evaluation"] == json.loads(ev.stdout)
     assert rows["final"]["params"] == str(fin / "best_params.json")
+    assert rows["final"]["ground"] == "paper"  # the smoke config's (default) ground, from the recorded config
     run = rows["final"]["run"]
     assert run["generations"] == 3 + 1 and run["population"] == [4, 8]
     assert run["wall_s_by_device"] == {"unrecorded": 10.25, "cpu:cpu": 20.25, "gpu:NVIDIA H200": 30.25 + 10.25}

@@ -327,9 +327,11 @@ def count_flight_phases(t: np.ndarray, contact: np.ndarray) -> int:
     return int(np.sum(lengths >= FLIGHT_MIN_S - 1e-9))
 
 
-def target_speed(t: Target, res: dict[str, Any]) -> float | None:
+def target_speed(t: Target, res: dict[str, Any] | None) -> float | None:
     """The target speed: the spec's number, or the evaluated config's v_tgt for ``"v_tgt"``."""
-    return float(res["v_tgt"]) if t.speed == "v_tgt" else (None if t.speed is None else float(t.speed))
+    if t.speed == "v_tgt":
+        return None if res is None else float(res["v_tgt"])
+    return None if t.speed is None else float(t.speed)
 
 
 def check_target(
@@ -417,7 +419,7 @@ def target_text(t: Target, res: dict[str, Any] | None) -> str:
     if t.duration is not None:
         parts.append(f"{t.duration:.1f} s without a fall")
     if t.speed is not None:
-        v = target_speed(t, res) if res is not None else None
+        v = target_speed(t, res) if res is not None or t.speed != "v_tgt" else None
         sp = f"{v:.3f}" if v is not None else "the run's v_tgt"
         parts.append(f"{sp} ± {t.speed_tol:.3f} m/s")
     if t.max_cot is not None:
@@ -551,6 +553,7 @@ def evaluate_row(b: Behaviour, out: Path, status: Status | None = None, label: s
     row["evaluation"] = res
     row["evaluation_device"] = ev.device_name()
     row["scenarios"] = run.cfg.evaluation.scenarios
+    row["ground"] = run.cfg.body.contact
     t = b.target
     obst = _obstacles_end(run.cfg)
     checks = check_target(t, res, obst)
@@ -608,8 +611,10 @@ def row_cells(rec: dict[str, Any], spec_target: Target) -> list[str]:
     src = f"`{rec['result']}`"
     if status == "in progress" and rec.get("params"):
         src += f" (evaluated: `{rec['params']}`)"
+    ground = {"paper": "paper", "mujoco": "MuJoCo"}.get(rec.get("ground", ""), "–")
     return [
         rec["behaviour"],
+        ground,
         rec["paper"],
         target_text(spec_target, res),
         ours,
@@ -623,6 +628,7 @@ def row_cells(rec: dict[str, Any], spec_target: Target) -> list[str]:
 
 HEADER = (
     "behaviour",
+    "ground",
     "paper (spec §8)",
     "target",
     "ours: re-evaluated alone",
