@@ -159,6 +159,21 @@ def device_name() -> str:
     return f"{d.platform}:{getattr(d, 'device_kind', '')}".rstrip(":")
 
 
+def software_versions() -> dict[str, str]:
+    """The versions a result depends on (python, jax, jaxlib, mujoco, mujoco-mjx, numpy, evosax, reflexjax):
+    a chaotic gait's outcome can move with the float rounding of another jax build, so results record them."""
+    import platform
+    from importlib import metadata
+
+    out = {"python": platform.python_version()}
+    for dist in ("jax", "jaxlib", "mujoco", "mujoco-mjx", "numpy", "evosax", "reflexjax"):
+        try:
+            out[dist] = metadata.version(dist)
+        except metadata.PackageNotFoundError:
+            out[dist] = "not installed"
+    return out
+
+
 # --- rollout → result ---------------------------------------------------------------------------------------
 
 

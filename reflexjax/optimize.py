@@ -38,7 +38,14 @@ from reflexjax.checkpoint import CKPT_DIR, DamagedCheckpoint, RunState
 from reflexjax.config import Config, init_params_path, schedule_paths
 from reflexjax.cost import C0, cost_for
 from reflexjax.errors import UserError
-from reflexjax.evaluate import build_rollout, device_name, evaluate_raw, evaluation_summary, nan_safe
+from reflexjax.evaluate import (
+    build_rollout,
+    device_name,
+    evaluate_raw,
+    evaluation_summary,
+    nan_safe,
+    software_versions,
+)
 from reflexjax.rollout import Rollout, Summary
 
 LOG_NAME = "log.jsonl"
@@ -778,6 +785,7 @@ class Optimizer:
             "cost": float(self.cost(jax.tree.map(jnp.asarray, s))),
             "candidate": chosen,
             "config": self.cfg.to_dict(),
+            "versions": software_versions(),
         }
         for k, v in changes.items():
             if v:
@@ -795,6 +803,7 @@ class Optimizer:
             "wall_time_s": run.wall_s,
             "optimisation_devices": list(run.devices or ()),
             "final_selection_device": device_name(),
+            "final_selection_versions": meta["versions"],
             "config": self.cfg.source,
             "stop_reason": self.stop_reason(run, run.generation),  # after done(): "generations" if no rule
             "best_cost_during_run": run.best_cost,

@@ -5,6 +5,7 @@ from __future__ import annotations
 import json
 
 import jax
+import mujoco
 import numpy as np
 import pytest
 from conftest import call_cli, run_cli
@@ -100,6 +101,10 @@ def test_smoke_outputs(smoke_runs):
     ):
         assert key in summ
     assert summ["generations"] == 2 and summ["metabolic_model"] == "umberger2003"
+    # the software the result was made with: a chaotic gait's outcome moves with another jax build's rounding
+    meta = json.loads((a / "best_params.json").read_text())["meta"]
+    assert meta["versions"] == summ["final_selection_versions"]
+    assert meta["versions"]["jax"] == jax.__version__ and meta["versions"]["mujoco"] == mujoco.__version__
     assert summ["best_cost_during_run"] == pytest.approx(min(r["best"] for r in log), rel=1e-6)
     # the shipped set is the candidate with the lowest single-world cost (what `evaluate` reproduces)
     assert summ["cost"] == pytest.approx(min(c["cost"] for c in summ["candidates"]), rel=1e-6)
