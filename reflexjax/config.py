@@ -104,12 +104,18 @@ class EvalCfg:
     scenario_cost: str = "worst"  # how the S scenario costs make one: "worst" (max) or "mean"
     speed_jitter: float = 0.03  # m/s between scenario initial speeds (offsets 0, j, 2j, ...)
     cost: str = "eqn1"  # "eqn1" (spec §7.1), "turn" (|v| term, minus yaw_weight × yaw rate) or "heading"
-    yaw_weight: float = 100.0  # turn: cost per rad/s of (left) yaw rate; heading: per rad short of heading_tgt
-    heading_tgt: float = 50.0  # heading: the (left) change of walking direction sought (deg)
+    yaw_weight: float = 100.0  # turn: cost per rad/s of yaw rate; heading: per rad short of heading_tgt
+    heading_tgt: float = 50.0  # heading: the change of walking direction sought (deg)
+    turn_direction: str = "left"  # turn / heading: the side rewarded, "left" or "right"
     min_distance: float = 0.0  # m [R]: a world ending without a fall short of this CoM advance costs a fall there
 
     def speed_offsets(self) -> tuple[float, ...]:
         return tuple(self.speed_jitter * k for k in range(self.scenarios))
+
+    @property
+    def direction(self) -> float:
+        """+1 for ``turn_direction = "left"``, −1 for "right" (the sign on yaw rate and walking direction)."""
+        return -1.0 if self.turn_direction == "right" else 1.0
 
 
 @dataclasses.dataclass(frozen=True)
@@ -450,6 +456,8 @@ def validate(cfg: Config, base_dir: Path | None = None) -> None:
         bad("evaluation", "cost", f"must be 'eqn1', 'turn' or 'heading', got {e.cost!r}")
     if not 0 <= e.heading_tgt <= 180:
         bad("evaluation", "heading_tgt", f"must be in [0, 180] deg, got {e.heading_tgt}")
+    if e.turn_direction not in ("left", "right"):
+        bad("evaluation", "turn_direction", f"must be 'left' or 'right', got {e.turn_direction!r}")
     sc = cfg.schedule
     if sc.switch_time < 0 or sc.switch_time >= e.duration:
         bad("schedule", "switch_time", f"must be in [0, duration = {e.duration:g}) s, got {sc.switch_time}")

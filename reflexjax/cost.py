@@ -59,18 +59,23 @@ YAW_MAX = 2.0  # rad/s: the turning term is offset by yaw_weight × YAW_MAX so t
 
 
 def cost_turn(
-    s: Summary, v_tgt: jax.Array | float, yaw_weight: float, c0: float = C0, min_distance: float = 0.0
+    s: Summary,
+    v_tgt: jax.Array | float,
+    yaw_weight: float,
+    c0: float = C0,
+    min_distance: float = 0.0,
+    direction: float = 1.0,
 ) -> jax.Array:
     """Turning variant of eqn (1) (spec §7.1, "maximise the change in trunk yaw"), branch (c) only changes:
 
-        J_c = 100 | ‖v_avg‖ − v_tgt | + C_E + yaw_weight · (YAW_MAX − min(ω, YAW_MAX))
+        J_c = 100 | ‖v_avg‖ − v_tgt | + C_E + yaw_weight · (YAW_MAX − min(d ω, YAW_MAX))
 
-    with ω the heading rate over the last six steady steps (left turns > 0). Branches (a), (b) and the
-    ordering guarantee are those of :func:`cost_eqn1`.
+    with ω the heading rate over the last six steady steps (left turns > 0) and d = ``direction`` (+1 rewards
+    left turns, −1 right turns). Branches (a), (b) and the ordering guarantee are those of :func:`cost_eqn1`.
     """
     v_tgt = jnp.asarray(v_tgt, jnp.float32)
     speed = jnp.linalg.norm(s.v_avg, axis=-1)
-    turn = yaw_weight * (YAW_MAX - jnp.minimum(s.yaw_rate, YAW_MAX))
+    turn = yaw_weight * (YAW_MAX - jnp.minimum(direction * s.yaw_rate, YAW_MAX))
     return _eqn1(s, 100.0 * jnp.abs(speed - v_tgt) + s.cost_of_transport + turn, c0, min_distance)
 
 
@@ -81,19 +86,21 @@ def cost_heading(
     heading_tgt: float,
     c0: float = C0,
     min_distance: float = 0.0,
+    direction: float = 1.0,
 ) -> jax.Array:
     """Direction change (spec §8, unsteady behaviours): branch (c) of eqn (1) becomes
 
-        J_c = 100 | ‖v_avg‖ − v_tgt | + C_E + yaw_weight · max(0, ψ_tgt − Δψ)
+        J_c = 100 | ‖v_avg‖ − v_tgt | + C_E + yaw_weight · max(0, ψ_tgt − d Δψ)
 
     with Δψ the walking direction of the last six steady steps, atan2 of v_avg (rad, left > 0; the model
-    starts walking along +x), and ψ_tgt = ``heading_tgt`` (rad): the walker must end in steady walking
-    having turned its path by ψ_tgt. (Not the trunk yaw: it swings by ±15° within every step.)
-    Branches (a), (b) and the ordering guarantee are those of :func:`cost_eqn1`.
+    starts walking along +x), d = ``direction`` (+1 a change to the left, −1 to the right) and
+    ψ_tgt = ``heading_tgt`` (rad): the walker must end in steady walking having turned its path by ψ_tgt.
+    (Not the trunk yaw: it swings by ±15° within every step.) Branches (a), (b) and the ordering
+    guarantee are those of :func:`cost_eqn1`.
     """
     v_tgt = jnp.asarray(v_tgt, jnp.float32)
     speed = jnp.linalg.norm(s.v_avg, axis=-1)
-    short = yaw_weight * jnp.maximum(heading_tgt - s.walk_direction, 0.0)
+    short = yaw_weight * jnp.maximum(heading_tgt - direction * s.walk_direction, 0.0)
     return _eqn1(s, 100.0 * jnp.abs(speed - v_tgt) + s.cost_of_transport + short, c0, min_distance)
 
 
@@ -104,11 +111,14 @@ def cost_for(
     yaw_weight: float = 0.0,
     heading_tgt_deg: float = 0.0,
     min_distance: float = 0.0,
+    direction: float = 1.0,
 ) -> jax.Array:
     """The configured objective (``evaluation.cost``; ``heading_tgt_deg`` only for "heading";
-    ``min_distance``: ``evaluation.min_distance``, see :func:`_eqn1`)."""
+    ``min_distance``: ``evaluation.min_distance``, see :func:`_eqn1`; ``direction``: +1 left, −1 right, for
+    "turn" and "heading" (``evaluation.turn_direction``))."""
     if kind == "turn":
-        return cost_turn(s, v_tgt, yaw_weight, min_distance=min_distance)
+        return cost_turn(s, v_tgt, yaw_weight, min_distance=min_distance, direction=direction)
     if kind == "heading":
-        return cost_heading(s, v_tgt, yaw_weight, float(np.radians(heading_tgt_deg)), min_distance=min_distance)
+        tgt = float(np.radians(heading_tgt_deg))
+        return cost_heading(s, v_tgt, yaw_weight, tgt, min_distance=min_distance, direction=direction)
     return cost_eqn1(s, v_tgt, min_distance=min_distance)

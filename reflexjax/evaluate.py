@@ -200,9 +200,11 @@ def summary_dict(
     yaw_weight: float = 0.0,
     heading_tgt: float = 0.0,
     min_distance: float = 0.0,
+    direction: float = 1.0,
 ) -> dict[str, Any]:
     """The JSON record of one evaluation (``reflexjax evaluate --json``)."""
-    cost = float(cost_for(cost_kind, jax.tree.map(jnp.asarray, s), v_tgt, yaw_weight, heading_tgt, min_distance))
+    summ = jax.tree.map(jnp.asarray, s)
+    cost = float(cost_for(cost_kind, summ, v_tgt, yaw_weight, heading_tgt, min_distance, direction))
     yaw_rate = float(np.asarray(s.yaw_rate))
     speed = float(np.asarray(s.speed))
 
@@ -233,8 +235,9 @@ def summary_dict(
 
 
 def evaluation_summary(s: Summary, e: EvalCfg) -> dict[str, Any]:
-    """``summary_dict`` scored with the config's ``[evaluation]`` (cost kind, yaw weight, heading, min_distance)."""
-    return summary_dict(s, e.v_tgt, e.cost, e.yaw_weight, e.heading_tgt, e.min_distance)
+    """``summary_dict`` scored with the config's ``[evaluation]`` (cost kind, yaw weight, heading, min_distance,
+    turn direction)."""
+    return summary_dict(s, e.v_tgt, e.cost, e.yaw_weight, e.heading_tgt, e.min_distance, e.direction)
 
 
 def evaluate_run(run: LoadedRun, duration: float | None = None) -> dict[str, Any]:

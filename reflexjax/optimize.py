@@ -231,7 +231,7 @@ class Optimizer:
     def cost(self, summ: Summary) -> jax.Array:
         """The configured objective of each world (eqn (1) or a variant, with ``min_distance``)."""
         e = self.cfg.evaluation
-        return cost_for(e.cost, summ, self.v_tgt, e.yaw_weight, e.heading_tgt, e.min_distance)
+        return cost_for(e.cost, summ, self.v_tgt, e.yaw_weight, e.heading_tgt, e.min_distance, e.direction)
 
     def score(self, summ: Summary):
         """Robust fitness over an individual's S scenarios: the worst cost (``scenario_cost = "worst"``) or

@@ -56,3 +56,15 @@ def test_extends_errors_exit_2_with_one_line(tmp_path, files, needle, where):
     lines = [ln for ln in r.stderr.splitlines() if ln.strip()]
     assert len(lines) == 1 and needle in lines[0] and where in lines[0], r.stderr
     assert "Traceback" not in r.stderr
+
+
+def test_turn_direction_reads_and_rejects_a_bad_side(tmp_path):
+    from reflexjax.errors import UserError
+
+    right = load_config(_write(tmp_path / "r.toml", '[evaluation]\ncost = "turn"\nturn_direction = "right"\n'))
+    assert (
+        right.evaluation.direction == -1.0
+        and load_config(_write(tmp_path / "l.toml", '[evaluation]\ncost = "turn"\n')).evaluation.direction == 1.0
+    )
+    with pytest.raises(UserError, match=r"turn_direction must be 'left' or 'right', got 'up'"):
+        load_config(_write(tmp_path / "bad.toml", '[evaluation]\nturn_direction = "up"\n'))

@@ -141,6 +141,13 @@ def test_targets_and_texts():
     assert res_mod.check_target(T(max_turn_radius=10.0), _res(turn_radius_m=6.5))[0]["met"]
     assert res_mod.check_target(T(min_direction_change=30.0), _res(walking_direction_deg=-31.0))[0]["met"]
     assert not res_mod.check_target(T(max_cot=6.0), _res())[0]["met"]
+    right = T(max_turn_radius=10.0, side="right")
+    assert [c["met"] for c in res_mod.check_target(right, _res(turn_radius_m=6.5, yaw_rate_rad_s=-0.18))] == [1, 1]
+    wrong = res_mod.check_target(right, _res(turn_radius_m=6.5, yaw_rate_rad_s=0.18))[1]
+    assert not wrong["met"] and wrong["why"] == "yaw rate +0.18 rad/s" and wrong["condition"] == "to the right"
+    left50 = T(min_direction_change=30.0, side="left")
+    assert not res_mod.check_target(left50, _res(walking_direction_deg=-31.0))[1]["met"]
+    assert res_mod.target_text(right, None) == "turn radius ≤ 10.0 m, to the right"
     assert res_mod.check_target(T(speed="v_tgt"), _res(v_tgt=1.25))[0]["met"]
     assert res_mod.target_text(T(steady=True, speed="v_tgt"), None) == "steady, the run's v_tgt ± 0.050 m/s"
     obst = res_mod.check_target(T(past_obstacles=True), _res(distance_m=18.6), obstacles_end=7.75)

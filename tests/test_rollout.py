@@ -199,3 +199,26 @@ def test_run_rejects_record_with_chunks(smoke_rollout):
     st = ro.init(jnp.asarray(prm.default_raw(), jnp.float32))
     with pytest.raises(ValueError, match="record needs"):
         ro.run(st, prm.to_control(prm.default_raw()), ro.scenario(), 4, record=lambda s, r: s.t, chunk=2)
+
+
+def test_turn_direction_right_mirrors_the_turning_costs():
+    """[evaluation] turn_direction = "right": the turn and heading costs of a right turn equal those of the
+    mirrored left turn (ω → −ω, Δψ → −Δψ); a left turn is then penalised as a right one was."""
+    from reflexjax.cost import YAW_MAX, cost_for
+
+    left = _summary(yaw_rate=0.2, walk_direction=0.6)
+    right = _summary(yaw_rate=-0.2, walk_direction=-0.6)
+    for kind in ("turn", "heading"):
+        assert float(cost_for(kind, right, 1.2, 100.0, 50.0, direction=-1.0)) == pytest.approx(
+            float(cost_for(kind, left, 1.2, 100.0, 50.0))
+        )
+    assert float(cost_for("turn", right, 1.2, 100.0, direction=-1.0)) == pytest.approx(
+        5.0 + 100.0 * (YAW_MAX - 0.2), rel=1e-5
+    )
+    assert float(cost_for("turn", left, 1.2, 100.0, direction=-1.0)) == pytest.approx(
+        5.0 + 100.0 * (YAW_MAX + 0.2), rel=1e-5
+    )
+    tgt = np.radians(50.0)
+    assert float(cost_for("heading", left, 1.2, 100.0, 50.0, direction=-1.0)) == pytest.approx(
+        5.0 + 100.0 * (tgt + 0.6), rel=1e-5
+    )

@@ -75,6 +75,8 @@ class Target:
     min_distance: float | None = None  # m of forward CoM travel
     max_turn_radius: float | None = None  # m (steady turning)
     min_direction_change: float | None = None  # deg: |walking direction| at the end
+    side: str | None = None  # "left" / "right": the side of the steady turn (yaw rate), or of the direction
+    # change (walking direction) when min_direction_change is given
     past_obstacles: bool = False  # CoM beyond the end of the last obstacle of the recorded terrain
     flight_phases: int | None = None  # intervals with neither foot on the ground (a traced rollout)
 
@@ -93,6 +95,7 @@ _TARGET_KEYS: dict[str, tuple[tuple[type, ...], Any, str]] = {
     "min_distance": ((int, float), lambda v: v > 0, "a positive distance (m)"),
     "max_turn_radius": ((int, float), lambda v: v > 0, "a positive radius (m)"),
     "min_direction_change": ((int, float), lambda v: 0 < v <= 180, "an angle in (0, 180] deg"),
+    "side": ((str,), lambda v: v in ("left", "right"), "'left' or 'right'"),
     "past_obstacles": ((bool,), lambda v: True, "true or false"),
     "flight_phases": ((int,), lambda v: 1 <= v <= 1000, "a whole number in [1, 1000]"),
 }
@@ -388,6 +391,13 @@ def check_target(
             ok,
             fall or (f"path direction {a:+.1f}°" if steady and a is not None else "not steady"),
         )
+    if t.side is not None:
+        heading = t.min_direction_change is not None
+        a = res["walking_direction_deg"] if heading else res["yaw_rate_rad_s"]
+        ok = steady and a is not None and (a > 0) == (t.side == "left") and a != 0
+        what = "path direction" if heading else "yaw rate"
+        got = f"{what} {a:+.2f}{'°' if heading else ' rad/s'}" if steady and a is not None else "not steady"
+        add("side", f"to the {t.side}", ok, fall or got)
     if t.past_obstacles:
         d = res["distance_m"]
         ok = obstacles_end is not None and not fell and d is not None and d >= obstacles_end
@@ -430,6 +440,8 @@ def target_text(t: Target, res: dict[str, Any] | None) -> str:
         parts.append(f"turn radius ≤ {t.max_turn_radius:.1f} m")
     if t.min_direction_change is not None:
         parts.append(f"path direction ≥ {t.min_direction_change:.1f}°")
+    if t.side is not None:
+        parts.append(f"to the {t.side}")
     if t.past_obstacles:
         parts.append("past the obstacles")
     if t.flight_phases is not None:
