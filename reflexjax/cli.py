@@ -1,5 +1,5 @@
-"""``reflexjax`` command line: info, params, optimize, sweep, evaluate, report, render, demo, robustness,
-analyse, stim, results.
+"""``reflexjax`` command line: info, params, optimize, sweep, evaluate, energy, report, render, demo,
+robustness, analyse, stim, results.
 
 Every error a user can cause prints one line to stderr and exits with code 2 (never a traceback).
 """
@@ -223,6 +223,13 @@ def _cmd_evaluate(a: argparse.Namespace) -> int:
     return 0
 
 
+def _cmd_energy(a: argparse.Namespace) -> int:
+    from reflexjax.studies.energy import energy_command
+
+    _check_duration(a.duration)
+    return energy_command(a.params, a.config, a.duration, a.t_from, a.json, a.out)
+
+
 def _check_duration(duration: float | None) -> None:
     """``--duration`` must be a simulated time in (0, 3600] s."""
     if duration is not None and not (math.isfinite(duration) and 0 < duration <= 3600):
@@ -315,6 +322,14 @@ def build_parser() -> argparse.ArgumentParser:
     q.add_argument("--duration", type=float)
     q.add_argument("--json", action="store_true")
     q.set_defaults(fn=_cmd_evaluate)
+    q = sub.add_parser("energy", help="a gait's metabolic energy by muscle and term (Umberger 2003)")
+    q.add_argument("params")
+    q.add_argument("--config")
+    q.add_argument("--duration", type=float)
+    q.add_argument("--from", dest="t_from", type=float, default=2.0, help="start of the window (s; default 2)")
+    q.add_argument("--json", action="store_true")
+    q.add_argument("--out", help="also write the JSON record to this file")
+    q.set_defaults(fn=_cmd_energy)
     q = sub.add_parser("report", help="gait-cycle figures and summary of a run or parameter file")
     q.add_argument("source")
     q.add_argument("--out", required=True)
