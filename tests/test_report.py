@@ -35,7 +35,11 @@ def report_dir(tmp_path_factory, traced) -> Path:
     params = tmp / "params.json"
     prm.save_json(params, prm.default_raw())
     out = tmp / "out"
-    assert report.report_command(str(params), str(out), str(config), DURATION) == 0
+    ref = tmp / "ref" / "normative.json"  # a tiny pyCGM2-layout reference (no fetch in the tests)
+    ref.parent.mkdir()
+    knee = [[p, 20 - 10 * np.cos(2 * np.pi * p / 100), 30 - 10 * np.cos(2 * np.pi * p / 100)] for p in range(0, 101, 2)]
+    ref.write_text(json.dumps({"Test": {"Free": {"KneeAngles": {"X": knee}}}}))
+    assert report.report_command(str(params), str(out), str(config), DURATION, str(ref)) == 0
     return out
 
 
@@ -55,6 +59,7 @@ def test_report_files(report_dir: Path):
     md = (report_dir / "summary.md").read_text()
     assert "## Evaluation" in md and "cost_of_transport" in md and "stance" in md
     assert "no complete gait cycle" in md  # 1 s holds no complete left cycle: the fallback is stated
+    assert "Test, Free" in md and "| knee_flexion |" in md  # the reference and its R
     for name in report.FIGURES:
         assert f"]({name})" in md
 
@@ -100,11 +105,12 @@ def test_gait_cycles_and_normalise_synthetic():
     assert none.partial and "no complete gait cycle" in none.note
 
 
-def test_reference_curves():
-    for key, ref in report.WINTER_REF.items():
-        assert ref.shape == report.REF_PCT.shape, key
+def test_reference_curves_are_report_signals():
+    from reflexjax.studies.reference import CURVES
+
+    for key in CURVES:
         assert any(key == k for k, _, _ in report.MECHANICS), key
-    knee = report.WINTER_REF["knee_flexion_deg"]
+    knee = np.sin(np.linspace(0, 6, 51))
     assert report.pearson(knee, knee) == pytest.approx(1.0)
     assert np.isnan(report.pearson(knee, np.zeros_like(knee)))
 
@@ -169,9 +175,10 @@ def test_render_unavailable_names_packages(traced, tmp_path: Path):
 def test_demo(traced, tmp_path: Path, capsys):
     """The ``make demo`` job at 1 s: summary.json, the report and the video (or the reason it is missing)."""
     out = tmp_path / "demo"
-    assert report.demo_command(str(out), DURATION) == 0
+    assert report.demo_command(str(out), DURATION, "none") == 0
     summary = json.loads((out / "summary.json").read_text())
     assert summary["simulated_s"] == DURATION and "device" in summary and summary["params"]
+    assert summary["report"]["reference"] is None and summary["report"]["r_vs_human"] == {}
     for name in report.FIGURES:
         _check_png(out / name)
     if summary["render"]["ok"]:

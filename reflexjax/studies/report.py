@@ -3,7 +3,9 @@
 One traced rollout (``Rollout.make_trace_fn``, one row per ~5 ms) is cut into gait cycles at the heel
 strikes of one leg (left by default), every signal is resampled onto 0–100 % of the cycle (101 points)
 and averaged over the complete cycles after the start-up transient (first 2 s). The report writes
-``kinematics.png``, ``torques.png``, ``grf.png``, ``activations.png``, ``summary.md`` and ``cycle.csv``.
+``kinematics.png``, ``torques.png``, ``grf.png``, ``activations.png``, ``summary.md`` and ``cycle.csv``. The
+human reference (grey mean ± SD bands, Pearson R) is published normative data loaded at run time
+(:mod:`reflexjax.studies.reference`).
 """
 
 from __future__ import annotations
@@ -24,6 +26,7 @@ from reflexjax.errors import UserError
 from reflexjax.evaluate import TraceRun, device_name, evaluate_raw, evaluation_summary, load_run, run_trace
 from reflexjax.gait import MIN_SWING, Cycle, gait_cycles, heel_strikes
 from reflexjax.progress import Status
+from reflexjax.studies import reference as hr
 from reflexjax.studies.output import output_dir, pyplot, save_figure
 
 if TYPE_CHECKING:
@@ -34,27 +37,6 @@ PCT = np.linspace(0.0, 100.0, N_POINTS)
 T_FROM = 2.0  # s of start-up transient left out of the averages
 MUSCLES = mus.NAMES  # spec §2 order (muscle.NAMES)
 LEG_NAMES = ("left", "right")
-
-# --- human reference curves ---------------------------------------------------------------------------------
-# Approximate normal-gait values of the normative curves published by D. A. Winter (The Biomechanics and
-# Motor Control of Human Gait, 2nd ed., 1991; Biomechanics and Motor Control of Human Movement), natural
-# cadence, at 0, 10, …, 100 % of the cycle from heel strike. They are rounded readings of the well-known
-# textbook shapes (about ±3 deg, ±0.1 N m/kg, ±0.05 body weights), entered by hand, not the published
-# tables: use them for shape comparison (Pearson R), not for quantitative validation.
-# Signs follow this report: flexion / dorsiflexion positive for angles; extensor / plantarflexor moments
-# positive (the model's torque convention); fore-aft GRF positive forward (propulsive), vertical upward.
-REF_PCT = np.arange(0.0, 101.0, 10.0)
-REF_SOURCE = "approximate normal-gait values after Winter (1991), natural cadence"
-WINTER_REF: dict[str, np.ndarray] = {
-    "hip_flexion_deg": np.array([20, 18, 12, 5, -2, -9, -4, 8, 19, 24, 21], float),
-    "knee_flexion_deg": np.array([4, 15, 18, 12, 6, 10, 37, 60, 53, 22, 4], float),
-    "ankle_dorsiflexion_deg": np.array([0, -4, 3, 6, 9, 5, -14, -11, -3, 0, -1], float),
-    "hip_moment_Nm_kg": np.array([0.2, 0.6, 0.35, 0.05, -0.35, -0.6, -0.3, -0.1, 0.0, 0.25, 0.2]),
-    "knee_moment_Nm_kg": np.array([0.0, 0.5, 0.45, 0.05, -0.25, -0.15, 0.1, 0.05, -0.05, -0.25, -0.1]),
-    "ankle_moment_Nm_kg": np.array([0.0, 0.05, 0.5, 0.9, 1.25, 1.45, 0.15, 0.0, 0.0, 0.0, 0.0]),
-    "grf_fore_aft_bw": np.array([0.0, -0.17, -0.12, -0.03, 0.08, 0.19, 0.0, 0.0, 0.0, 0.0, 0.0]),
-    "grf_vertical_bw": np.array([0.0, 1.05, 1.0, 0.78, 0.9, 1.1, 0.05, 0.0, 0.0, 0.0, 0.0]),
-}
 
 # --- the plotted signals: key, panel title, unit ------------------------------------------------------------
 KINEMATICS = (
@@ -78,6 +60,9 @@ GRF = (
     ("grf_vertical_bw", "vertical GRF", "body weights"),
 )
 MECHANICS = KINEMATICS + TORQUES + GRF
+# Signs of the report (and of the reference, after reflexjax.studies.reference.CURVES): flexion / dorsiflexion /
+# abduction positive for angles; extensor / plantarflexor / abductor moments positive (the model's torque
+# convention); fore-aft GRF positive forward (propulsive), vertical upward.
 DEMEAN = ("trunk_yaw_deg",)  # heading drifts over a run: compare its within-cycle oscillation only
 
 
@@ -225,13 +210,30 @@ def pearson(a: np.ndarray, b: np.ndarray) -> float:
     return float(np.corrcoef(a, b)[0, 1])
 
 
-def reference_r(avg: CycleAverage) -> dict[str, float]:
-    """Pearson R of each model curve against :data:`WINTER_REF`, at the reference's 0, 10, …, 100 %."""
-    out = {}
-    for key, ref in WINTER_REF.items():
-        if key in avg.mean:
-            out[key] = pearson(np.interp(REF_PCT, avg.pct, avg.mean[key]), ref)
-    return out
+def reference_r(avg: CycleAverage, ref: hr.Reference | None) -> dict[str, float]:
+    """Pearson R of each model mean curve against the reference's mean, on the reference's own % grid."""
+    if ref is None:
+        return {}
+    pairs = ((k, m) for k, m in ref.mean.items() if k in avg.mean)
+    return {k: pearson(np.interp(ref.pct, avg.pct, avg.mean[k]), m) for k, m in pairs}
+
+
+def leg_length(body: Any) -> float:
+    """The model's leg length (m): hip joint to sole with the leg straight (thigh + shank + foot sphere)."""
+    import mujoco
+
+    m = body.mj_model
+    z = sum(float(m.body_pos[mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_BODY, n)][2]) for n in ("shank_L", "foot_L"))
+    g = int(np.asarray(body.contact_geoms)[0, 0])
+    return -z - float(m.geom_pos[g][2]) + float(m.geom_size[g][0])
+
+
+def select_reference(refs: hr.ReferenceSet | hr.Reference | None, speed_mps: float, body: Any) -> hr.Reference | None:
+    """The reference speed class for the model's mean speed (Schwartz's dimensionless speed v/sqrt(g l_leg))."""
+    if refs is None or isinstance(refs, hr.Reference):
+        return refs
+    ok = speed_mps is not None and math.isfinite(speed_mps) and speed_mps > 0
+    return refs.select(hr.dimensionless_speed(speed_mps, leg_length(body)) if ok else None)
 
 
 # --- tracing ------------------------------------------------------------------------------------------------
@@ -273,13 +275,17 @@ def transition_steps(
 # --- figures ------------------------------------------------------------------------------------------------
 
 
-def _panel(ax, avg: CycleAverage, key: str, title: str, unit: str, r: Mapping[str, float]) -> None:
+def _panel(
+    ax, avg: CycleAverage, key: str, title: str, unit: str, r: Mapping[str, float], ref: hr.Reference | None
+) -> None:
     m, s = avg.mean[key], avg.sd[key]
     toe = avg.toe_off_pct
     if math.isfinite(toe) and not avg.partial:
         ax.axvspan(0, toe, color="0.93", lw=0)
-    if key in WINTER_REF:
-        ax.plot(REF_PCT, WINTER_REF[key], color="0.55", lw=2.0, marker="o", ms=3, label="human (Winter 1991)")
+    if ref is not None and key in ref.mean:
+        rm, rs = ref.mean[key], ref.sd[key]
+        ax.fill_between(ref.pct, rm - rs, rm + rs, color="0.55", alpha=0.35, lw=0, label="human mean ± SD")
+        ax.plot(ref.pct, rm, color="0.4", lw=1.6, label=f"human ({ref.label})")
     if avg.n_used > 1:
         ax.fill_between(avg.pct, m - s, m + s, color="C0", alpha=0.25, lw=0)
     ax.plot(avg.pct, m, color="C0", lw=1.6, label="model")
@@ -291,7 +297,9 @@ def _panel(ax, avg: CycleAverage, key: str, title: str, unit: str, r: Mapping[st
     ax.tick_params(labelsize=7)
 
 
-def _caption(avg: CycleAverage, leg: int, reference: bool = True) -> str:
+def _caption(
+    avg: CycleAverage, leg: int, ref: hr.Reference | None = None, reference: bool = True, keys: Sequence[str] = ()
+) -> str:
     if avg.partial:
         parts = [f"{LEG_NAMES[leg]} leg: NO complete gait cycle, whole record stretched onto 0–100 %"]
     else:
@@ -300,7 +308,12 @@ def _caption(avg: CycleAverage, leg: int, reference: bool = True) -> str:
             f"shaded: stance (0–{avg.toe_off_pct:.0f} %)",
         ]
     if reference:
-        parts.append(f"grey: {REF_SOURCE}")
+        if ref is None:
+            parts.append("no human reference")
+        elif not any(k in ref.mean for k in keys):
+            parts.append(f"no human reference for these signals in {ref.dataset}")
+        else:
+            parts.append(f"grey: human {ref.label} (mean ± SD)")
     return "; ".join(parts)
 
 
@@ -312,13 +325,14 @@ def _mech_figure(
     r: Mapping[str, float],
     leg: int,
     title: str,
+    ref: hr.Reference | None = None,
 ) -> None:
     plt = pyplot()
     nrows = math.ceil(len(panels) / ncols)
     fig, axes = plt.subplots(nrows, ncols, figsize=(3.2 * ncols, 2.6 * nrows + 0.6), squeeze=False)
     flat = axes.ravel()
     for ax, (key, ttl, unit) in zip(flat, panels, strict=False):
-        _panel(ax, avg, key, ttl, unit, r)
+        _panel(ax, avg, key, ttl, unit, r, ref)
     for ax in flat[len(panels) :]:
         ax.axis("off")
     for ax in axes[-1]:
@@ -328,7 +342,7 @@ def _mech_figure(
         h, lab = ax.get_legend_handles_labels()
         if len(h) > len(handles):
             handles, labels = h, lab
-    fig.suptitle(f"{title}\n{_caption(avg, leg)}", fontsize=9)
+    fig.suptitle(f"{title}\n{_caption(avg, leg, ref, keys=[k for k, _, _ in panels])}", fontsize=9)
     spare = flat[len(panels) :]
     if len(spare):  # an unused panel holds the legend
         spare[0].legend(handles, labels, loc="center", fontsize=9, frameon=False)
@@ -370,7 +384,7 @@ def _transition_figure(path: Path, trace: Any, steps: Sequence[Mapping[str, floa
     save_figure(fig, path)
 
 
-def _activation_figure(path: Path, avg: CycleAverage, leg: int) -> None:
+def _activation_figure(path: Path, avg: CycleAverage, leg: int, ref: hr.Reference | None = None) -> None:
     plt = pyplot()
     members = _membership()
     colors = plt.get_cmap("tab10")
@@ -392,6 +406,8 @@ def _activation_figure(path: Path, avg: CycleAverage, leg: int) -> None:
             base, neg = base + up, neg + down
         ax.plot(pct, avg.mean[f"A_{m}"], color="k", lw=1.4)
         ax.axhline(0, color="0.5", lw=0.5)
+        for on, off in ref.emg.get(m, ()) if ref is not None else ():  # normal EMG on-windows: a bar on top
+            ax.axvspan(on, off, ymin=0.95, ymax=1.0, color="C3", alpha=0.8, lw=0)
         lo, hi = min(-0.1, float(neg.min()) * 1.05), max(1.0, float(base.max()) * 1.05)
         clipped = lo < -Y_CLIP or hi > Y_CLIP
         ax.set_ylim(max(lo, -Y_CLIP), min(hi, Y_CLIP))
@@ -405,6 +421,8 @@ def _activation_figure(path: Path, avg: CycleAverage, leg: int) -> None:
 
     handles = [Line2D([], [], color="k", lw=1.4, label="activation A"), Patch(color="0.8", label="prestim S0")]
     handles += [Patch(color=colors(k), label=f"M{k + 1}") for k in range(10)]
+    if ref is not None and ref.emg:
+        handles.append(Patch(color="C3", alpha=0.8, label="top bar: human EMG on"))
     legend_ax.legend(
         handles=handles,
         loc="center",
@@ -417,7 +435,8 @@ def _activation_figure(path: Path, avg: CycleAverage, leg: int) -> None:
         ax.set_xlabel("gait cycle (%)", fontsize=8)
     fig.suptitle(
         f"muscle activation and reflex-module contributions (cf. paper Figs 4–5)\n"
-        f"{_caption(avg, leg, reference=False)}",
+        f"{_caption(avg, leg, reference=False)}"
+        + ("; red bars: normal EMG on-timing (summary.md)" if ref is not None and ref.emg else ""),
         fontsize=10,
     )
     fig.tight_layout()
@@ -436,6 +455,7 @@ class Report:
     average: CycleAverage
     r: dict[str, float]
     evaluation: dict[str, Any]
+    reference: hr.Reference | None = None
 
 
 Y_CLIP = 1.5  # activation panels: transient contributions beyond this are cut off
@@ -451,11 +471,14 @@ def write_report(
     meta: Mapping[str, Any] | None = None,
     t_from: float = T_FROM,
     last: int | None = None,
+    reference: hr.ReferenceSet | hr.Reference | None = None,
 ) -> Report:
     """Write the four figures, ``summary.md`` and ``cycle.csv`` of a traced rollout into ``out``.
 
     ``evaluation`` is the config's ``[evaluation]`` table: the summary's cost is scored with its cost kind,
-    target speed and ``min_distance``, as ``reflexjax evaluate`` scores it.
+    target speed and ``min_distance``, as ``reflexjax evaluate`` scores it. ``reference`` (from
+    :func:`reflexjax.studies.reference.load_dataset`; None: no human curves) gives the grey bands and the R
+    values; of a dataset with speed classes, the class closest to the run's mean speed is used.
     """
     out = output_dir(out)
     tr = run.trace
@@ -463,14 +486,15 @@ def write_report(
     min_swing = float(run.rollout.cfg.min_swing)
     cycles = gait_cycles(tr, leg, min_swing)
     avg = normalise_cycle(tr.t, cycle_signals(tr, mass, leg), cycles, t_from=t_from, last=last)
-    r = reference_r(avg)
-    who = LEG_NAMES[leg]
-    _mech_figure(out / "kinematics.png", avg, KINEMATICS, 4, r, leg, f"kinematics ({who} leg)")
-    _mech_figure(out / "torques.png", avg, TORQUES, 4, r, leg, f"muscle joint torques ({who} leg)")
-    _mech_figure(out / "grf.png", avg, GRF, 3, r, leg, f"ground reaction force ({who} foot, heading frame)")
-    _activation_figure(out / "activations.png", avg, leg)
-    _write_csv(out / "cycle.csv", avg)
     ev = evaluation_summary(run.summary, evaluation)
+    ref = select_reference(reference, ev.get("speed_mps"), run.rollout.body)
+    r = reference_r(avg, ref)
+    who = LEG_NAMES[leg]
+    _mech_figure(out / "kinematics.png", avg, KINEMATICS, 4, r, leg, f"kinematics ({who} leg)", ref)
+    _mech_figure(out / "torques.png", avg, TORQUES, 4, r, leg, f"muscle joint torques ({who} leg)", ref)
+    _mech_figure(out / "grf.png", avg, GRF, 3, r, leg, f"ground reaction force ({who} foot, heading frame)", ref)
+    _activation_figure(out / "activations.png", avg, leg, ref)
+    _write_csv(out / "cycle.csv", avg)
     names = [*FIGURES, "summary.md", "cycle.csv"]
     sw = float(run.rollout.cfg.switch_time)
     steps = None
@@ -478,9 +502,9 @@ def write_report(
         steps = transition_steps(tr, sw, run.n_sets, min_swing)
         _transition_figure(out / "transition.png", tr, steps, sw)
         names.append("transition.png")
-    _write_markdown(out / "summary.md", run, avg, r, ev, leg, dict(meta or {}), steps)
+    _write_markdown(out / "summary.md", run, avg, r, ev, leg, dict(meta or {}), steps, ref)
     files = [out / f for f in names]
-    return Report(out=out, files=files, average=avg, r=r, evaluation=ev)
+    return Report(out=out, files=files, average=avg, r=r, evaluation=ev, reference=ref)
 
 
 def _write_csv(path: Path, avg: CycleAverage) -> None:
@@ -488,6 +512,30 @@ def _write_csv(path: Path, avg: CycleAverage) -> None:
     cols = [avg.pct] + [avg.mean[k] for k in keys] + [avg.sd[k] for k, _, _ in MECHANICS]
     header = ["pct", *keys, *(f"{k}_sd" for k, _, _ in MECHANICS)]
     np.savetxt(path, np.column_stack(cols), delimiter=",", header=",".join(header), comments="", fmt="%.6g")
+
+
+def reference_lines(ref: hr.Reference | None, r: Mapping[str, float]) -> list[str]:
+    """summary.md's reference section: source, licence, speed class, the R table and the EMG windows."""
+    if ref is None:
+        return ["No human reference (`--reference none`, or the default could not be fetched): no R values."]
+    grid = f"{ref.pct[0]:g}, {ref.pct[1]:g}, …, {ref.pct[-1]:g} %"
+    lines = [
+        f"* **reference**: {ref.name} ({ref.label})",
+        f"* **source**: {ref.source}",
+        f"* **licence**: {ref.licence}",
+        f"* **speed class**: {ref.speed_note}",
+        "",
+        f"Pearson R of the model's mean curve (interpolated onto the reference's grid, {grid} of the cycle) "
+        "against the reference mean; the figures' grey bands are mean ± SD. Key and sign mapping: docs/report.md.",
+        "",
+        "| curve | R |",
+        "|---|---|",
+    ]
+    lines += [f"| {short_name(k)} | {_fmt(v)} |" for k, v in r.items()]
+    if ref.emg:
+        mapped = ", ".join(f"{m} ← {hr.EMG_MAP.get(m, '?')}" for m in ref.emg)
+        lines += ["", f"Normal EMG on-windows (red bars on `activations.png`): {ref.emg_source}; {mapped}."]
+    return lines
 
 
 def _fmt(v: Any) -> str:
@@ -507,6 +555,7 @@ def _write_markdown(
     leg: int,
     meta: Mapping[str, Any],
     steps: Sequence[Mapping[str, float]] | None = None,
+    ref: hr.Reference | None = None,
 ) -> None:
     tr = run.trace
     t = np.asarray(tr.t)
@@ -542,13 +591,8 @@ def _write_markdown(
         "",
         "## Correlation with the human reference",
         "",
-        f"Pearson R of the model's mean curve against {REF_SOURCE} at 0, 10, …, 100 % of the cycle "
-        "(see docs/report.md for the provenance).",
-        "",
-        "| curve | R |",
-        "|---|---|",
     ]
-    lines += [f"| {short_name(k)} | {_fmt(v)} |" for k, v in r.items()]
+    lines += reference_lines(ref, r)
     if avg.partial:
         lines += ["", "*No complete gait cycle: these R values compare a stretched record, not a cycle.*"]
     lines += ["", "## Figures", ""]
@@ -575,12 +619,35 @@ def _write_markdown(
 # --- loading a source ---------------------------------------------------------------------------------------
 
 
-def report_command(source: str, out: str, config: str | None, duration: float | None) -> int:
+def open_reference(name: str | None, who: str) -> hr.ReferenceSet | None:
+    """The human reference of ``--reference`` (read before the rollout, so a bad one fails at once).
+
+    A reference the user named (``name`` given) that cannot be loaded is a :class:`UserError` (exit 2). The
+    default (``name`` None: :data:`reflexjax.studies.reference.DEFAULT`) that cannot be fetched (offline) is
+    reported in one line on stderr and the report goes on without reference curves.
+    """
+    if name is not None:
+        return hr.load_dataset(name)
+    try:
+        return hr.load_dataset(hr.DEFAULT)
+    except UserError as err:
+        print(f"{who}: no human reference available ({err}); continuing without one", file=sys.stderr)
+        return None
+
+
+def report_command(
+    source: str, out: str, config: str | None, duration: float | None, reference: str | None = None
+) -> int:
     """``reflexjax report SOURCE --out DIR``: one traced rollout → figures, summary.md, cycle.csv."""
+    refs = open_reference(reference, "report")
     raw, cfg, params = load_run(source, config)
     run = run_trace(cfg, raw, duration)
     rep = write_report(
-        out, run, cfg.evaluation, meta={"params": params, "config": cfg.source, "duration_s": run.rollout.cfg.duration}
+        out,
+        run,
+        cfg.evaluation,
+        meta={"params": params, "config": cfg.source, "duration_s": run.rollout.cfg.duration},
+        reference=refs,
     )
     _print_report(rep)
     return 0
@@ -590,7 +657,25 @@ def _print_report(rep: Report) -> None:
     avg = rep.average
     print(f"report in {rep.out}: {', '.join(f.name for f in rep.files)}")
     print(f"  {avg.note}; stance {avg.stance_pct:.1f} %")
-    print("  R vs human: " + ", ".join(f"{short_name(k)} {_fmt(v)}" for k, v in rep.r.items()))
+    if rep.reference is None:
+        print("  R vs human: no reference")
+    else:
+        who = rep.reference.label
+        print(f"  R vs human ({who}): " + ", ".join(f"{short_name(k)} {_fmt(v)}" for k, v in rep.r.items()))
+
+
+def reference_summary(ref: hr.Reference | None) -> dict[str, Any] | None:
+    """The reference's identity for summary.json (None: no reference)."""
+    if ref is None:
+        return None
+    return {
+        "name": ref.name,
+        "dataset": ref.dataset,
+        "speed_class": ref.speed_class,
+        "speed_note": ref.speed_note,
+        "source": ref.source,
+        "licence": ref.licence,
+    }
 
 
 def short_name(key: str) -> str:
@@ -640,11 +725,12 @@ def demo_params() -> tuple[np.ndarray, Any, str, bool]:
     return prm.default_raw(), Config(), PUBLIC_LABEL, False
 
 
-def demo_command(out: str, duration: float) -> int:
+def demo_command(out: str, duration: float, reference: str | None = None) -> int:
     """``reflexjax demo``: evaluate the shipped gait, write summary.json, the report and a video."""
     from reflexjax.studies.render import RenderUnavailable, render_trace
 
     out_dir = output_dir(out)
+    refs = open_reference(reference, "demo")
     raw, cfg, label, shipped = demo_params()
     if shipped:
         print(f"demo: shipped gait {label}", file=sys.stderr)
@@ -681,13 +767,14 @@ def demo_command(out: str, duration: float) -> int:
             "duration_s": run.rollout.cfg.duration,
             "device": summary["device"],
         }
-        rep = write_report(out_dir, run, cfg.evaluation, meta=meta)
+        rep = write_report(out_dir, run, cfg.evaluation, meta=meta, reference=refs)
     summary["report"] = {
         "dir": str(out_dir),
         "cycles": rep.average.n_used if not rep.average.partial else 0,
         "note": rep.average.note,
         "stance_pct": rep.average.stance_pct,
         "r_vs_human": rep.r,
+        "reference": reference_summary(rep.reference),
     }
     video = out_dir / "walk.mp4"
     try:
