@@ -244,3 +244,27 @@ def test_rows_equal_reflexjax_evaluate(tmp_path):
     text = doc.read_text()
     assert text.startswith(prose_a + "\n") and text.endswith(prose_b)
     assert text[len(prose_a) + 1 : -len(prose_b)] == md
+
+
+def test_effort_table_reads_the_logs_alone(tmp_path):
+    """``--effort``: state, generations, population and wall time per device of each row, nothing evaluated."""
+    fin, ckpt, started = tmp_path / "final", tmp_path / "ckpt", tmp_path / "started"
+    for d in (fin, ckpt / "checkpoints" / "gen_000002", started):
+        d.mkdir(parents=True)
+    (fin / "best_params.json").write_text("{}")  # never read
+    _log(fin, ["cpu:cpu", "gpu:NVIDIA H200"])
+    host = {"generation": 2, "best_cost": 1e5, "best_params": [1.0]}
+    (ckpt / "checkpoints" / "gen_000002" / "host.json").write_text(json.dumps(host))
+    _log(ckpt, ["cpu:cpu"] * 2, population=16)
+    _log(started, ["cpu:cpu"])
+    body = "".join("[[behaviour]]\n" + ROW.replace('"a"', f'"{n}"') for n in ("final", "ckpt", "started", "missing"))
+    spec = _spec(tmp_path, body)
+    r = call_cli("results", str(spec), "--out", str(tmp_path / "out"), "--effort")
+    assert r.returncode == 0, r.stderr
+    lines = [ln for ln in r.stdout.splitlines() if ln.startswith("| walking")]
+    assert lines == [
+        f"| walking | final | 2 | 4 | 10 s CPU + 20 s NVIDIA H200 | `{fin}` |",
+        f"| walking | checkpoint 2 | 2 | 16 | 30 s CPU | `{ckpt}` |",
+        f"| walking | log only | 1 | 4 | 10 s CPU | `{started}` |",
+        f"| walking | no result yet | – | – | – | `{tmp_path / 'missing'}` |",
+    ]
