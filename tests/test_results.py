@@ -257,13 +257,16 @@ def test_effort_table_reads_the_logs_alone(tmp_path):
     (ckpt / "checkpoints" / "gen_000002" / "host.json").write_text(json.dumps(host))
     _log(ckpt, ["cpu:cpu"] * 2, population=16)
     _log(started, ["cpu:cpu"])
+    (tmp_path / "sweep_summary.json").write_text(
+        json.dumps({"runs": {"final": {}}})
+    )  # ckpt: a run of its own beside it
     body = "".join("[[behaviour]]\n" + ROW.replace('"a"', f'"{n}"') for n in ("final", "ckpt", "started", "missing"))
     spec = _spec(tmp_path, body)
     r = call_cli("results", str(spec), "--out", str(tmp_path / "out"), "--effort")
     assert r.returncode == 0, r.stderr
     lines = [ln for ln in r.stdout.splitlines() if ln.startswith("| walking")]
     assert lines == [
-        f"| walking | final | 2 | 4 | 10 s CPU + 20 s NVIDIA H200 | `{fin}` |",
+        f"| walking | final | 2 | 4 | 10 s CPU + 20 s NVIDIA H200 (sweep) | `{fin}` |",
         f"| walking | checkpoint 2 | 2 | 16 | 30 s CPU | `{ckpt}` |",
         f"| walking | log only | 1 | 4 | 10 s CPU | `{started}` |",
         f"| walking | no result yet | – | – | – | `{tmp_path / 'missing'}` |",

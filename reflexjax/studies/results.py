@@ -534,7 +534,7 @@ def evaluate_row(b: Behaviour, out: Path, status: Status | None = None, label: s
         row["run"] = read_logs(b.result, b.logs)
     except UserError as err:
         return row | {"status": "not evaluated", "error": str(err), "target_met": None}
-    row["in_sweep"] = (b.result.parent / "sweep_summary.json").is_file()
+    row["in_sweep"] = in_sweep(b.result)
     row["summary_json"] = _summary_json(b.result)
     params = b.result / "best_params.json"
     if params.is_file():
@@ -578,6 +578,16 @@ def evaluate_row(b: Behaviour, out: Path, status: Status | None = None, label: s
     return row
 
 
+def in_sweep(folder: Path) -> bool:
+    """Whether ``folder`` is a run of a sweep: its parent holds a ``sweep_summary.json`` that lists it (a run of
+    its own may share the sweep's parent folder)."""
+    try:
+        runs = json.loads((folder.parent / "sweep_summary.json").read_text(encoding="utf-8")).get("runs", {})
+    except (OSError, ValueError, AttributeError):
+        return False
+    return isinstance(runs, dict | list) and folder.name in runs
+
+
 def effort_row(b: Behaviour) -> dict[str, Any]:
     """A row's optimisation effort from its folder alone, nothing evaluated: the state (final result, newest
     checkpoint, log only), and the generations, population and wall time per device of its logs."""
@@ -588,7 +598,7 @@ def effort_row(b: Behaviour) -> dict[str, Any]:
         row["run"] = read_logs(b.result, b.logs)
     except UserError as err:
         return row | {"state": "unreadable", "error": str(err)}
-    row["in_sweep"] = (b.result.parent / "sweep_summary.json").is_file()
+    row["in_sweep"] = in_sweep(b.result)
     if (b.result / "best_params.json").is_file():
         row["state"] = "final"
     else:
