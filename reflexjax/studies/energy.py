@@ -17,9 +17,7 @@ the horizontal CoM distance of the window. Beside it: the same window under Bhar
 from __future__ import annotations
 
 import dataclasses
-import functools
 import json
-from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -29,9 +27,9 @@ import numpy as np
 
 from reflexjax import metabolic as met
 from reflexjax import muscle as mus
-from reflexjax import params as prm
 from reflexjax.errors import UserError
 from reflexjax.evaluate import cached_rollout, check_duration, load_run
+from reflexjax.studies.recording import record_fn
 
 TERMS = ("h_AM", "h_SL", "floor", "W+", "W-")
 S_REST = 0.01  # the stimulation floor (spec §4.7, reflexjax.spinal.S_MIN)
@@ -62,50 +60,22 @@ def rest_power(a: float = S_REST) -> float:
     return float(2.0 * np.sum(mus.MASS * np.maximum(h, met.HEAT_FLOOR)))
 
 
-def _row(st: Any, rec: Any) -> dict[str, jax.Array]:
-    t = met.umberger2003_terms(rec.muscles, rec.stim)
-    mass = jnp.asarray(mus.MASS, t.h_am.dtype)
-    return {
-        "h_AM": mass * t.h_am,
-        "h_SL": mass * t.h_sl,
-        "floor": mass * jnp.maximum(t.heat - t.h_am - t.h_sl, 0.0),
-        "W+": jnp.maximum(t.w_mech, 0.0),
-        "W-": jnp.minimum(t.w_mech, 0.0),
-        "total": t.total,
-        "bhargava": met.bhargava2004(rec.muscles, rec.stim),
-        "A": rec.muscles.A,
-        "x": rec.sensors.trunk_com[:2],
-        "alive": st.metrics.alive,
-    }
-
-
-@functools.lru_cache(maxsize=4)
-def _record_fn(rollout: Any, n_steps: int) -> Callable:
-    ro = rollout
-
-    def run(raw: jax.Array) -> dict[str, jax.Array]:
-        scn = jax.tree.map(lambda a: jnp.asarray(a)[None], ro.scenario())
-        raw = raw[None]
-        ctrl = jax.vmap(prm.to_control)(raw)
-        st = jax.vmap(lambda r, v0: ro.init(r, ro.qpos0, ro.qvel0.at[0].add(v0)))(raw, scn.v0_offset)
-        return jax.tree.map(lambda a: a[0], ro.run(st, ctrl, scn, n_steps, record=_row).rows)
-
-    return jax.jit(run)
-
-
 def breakdown(rollout: Any, raw: np.ndarray, duration: float, t_from: float) -> EnergyBreakdown:
     """The energy of ``raw`` (one 82-vector or a (2, 82) left/right pair) from ``t_from`` s to ``duration`` s or
     the fall, whichever comes first."""
     dt = float(rollout.dt)
     n = int(round(duration / dt))
-    rows = jax.tree.map(np.asarray, _record_fn(rollout, n)(jnp.asarray(raw, jnp.float32)))
+    scn = jax.tree.map(lambda a: jnp.asarray(a)[None], rollout.scenario())
+    rows = record_fn(rollout, n, "energy")(jnp.asarray(raw, jnp.float32)[None], scn)
+    rows = jax.tree.map(lambda a: np.asarray(a)[0], rows)
+    rows["W+"], rows["W-"] = rows.pop("w_pos"), rows.pop("w_neg")
     alive = rows["alive"].astype(bool)
     end = int(np.argmin(alive)) if not alive.all() else n
     start = int(round(t_from / dt))
     if end - start < 2:
         raise UserError(f"the energy window is empty: the model falls at {end * dt:.2f} s, before --from {t_from:g} s")
     w = slice(start, end)
-    xy = rows["x"]
+    xy = rows["xy"]
     return EnergyBreakdown(
         terms={k: rows[k][w].sum(0) * dt for k in TERMS},
         total=rows["total"][w].sum(0) * dt,

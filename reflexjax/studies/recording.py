@@ -11,6 +11,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from reflexjax import metabolic as met
+from reflexjax import muscle as mus
 from reflexjax import params as prm
 from reflexjax import scenario as scn_mod
 from reflexjax.rollout import Watch
@@ -24,6 +26,19 @@ def _record_row(kind: str, st: Any, rec: Any) -> dict[str, jax.Array]:
     row = {"alive": st.metrics.alive, "contact": sens.contact, "A": mout.A, "x": sens.trunk_com[0]}
     if kind == "modules":
         row["contrib"] = rec.spinal.contrib
+    elif kind == "energy":  # the Umberger (2003) terms in W per muscle, Bhargava (2004) beside them
+        t = met.umberger2003_terms(mout, rec.stim)
+        mass = jnp.asarray(mus.MASS, t.h_am.dtype)
+        row.update(
+            h_AM=mass * t.h_am,
+            h_SL=mass * t.h_sl,
+            floor=mass * jnp.maximum(t.heat - t.h_am - t.h_sl, 0.0),
+            w_pos=jnp.maximum(t.w_mech, 0.0),
+            w_neg=jnp.minimum(t.w_mech, 0.0),
+            total=t.total,
+            bhargava=met.bhargava2004(mout, rec.stim),
+            xy=sens.trunk_com[:2],
+        )
     elif kind == "baseline":  # the afferent sources, to compare the typical ranges with the gait's own spans
         row.update(
             lce=mout.lce_norm,
@@ -43,8 +58,8 @@ def record_fn(rollout: Any, n_steps: int, kind: str) -> Callable:
     """Jitted ``(raw (N, 82|2×82), scn (N,)) -> dict of (N, n_steps, ...)`` arrays, one row per control step.
 
     ``kind`` picks the recorded signals: ``"modules"`` (module contributions), ``"baseline"`` (afferent
-    sources too) or ``"stim"`` (activation and contact only). Row n describes control step n (its sensors
-    at t = n·dt, its activation at t = (n + 1)·dt).
+    sources too), ``"energy"`` (the metabolic terms) or ``"stim"`` (activation and contact only). Row n
+    describes control step n (its sensors at t = n·dt, its activation at t = (n + 1)·dt).
     """
     ro = rollout
     init = jax.vmap(lambda raw, v0: ro.init(raw, ro.qpos0, ro.qvel0.at[0].add(v0)))
