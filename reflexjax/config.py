@@ -100,6 +100,7 @@ class EvalCfg:
     metabolic: str = "umberger2003"
     fall_height: float = 0.8
     chunk: float = 1.0
+    skip_fallen: str = "auto"  # skip blocks of fallen worlds: "auto" (on a CPU), "on" or "off"
     scenarios: int = 1  # robust optimisation: evaluate each set at S initial speeds (and terrain seeds)
     scenario_cost: str = "worst"  # how the S scenario costs make one: "worst" (max) or "mean"
     speed_jitter: float = 0.03  # m/s between scenario initial speeds (offsets 0, j, 2j, ...)
@@ -392,6 +393,8 @@ def validate(cfg: Config, base_dir: Path | None = None) -> None:
         bad("evaluation", "duration", f"must be at most 3600 s, got {e.duration}")
     if not 0 < e.chunk <= 3600:
         bad("evaluation", "chunk", f"must be in (0, 3600] s, got {e.chunk}")
+    if e.skip_fallen not in ("auto", "on", "off"):
+        bad("evaluation", "skip_fallen", f'must be "auto", "on" or "off", got {e.skip_fallen!r}')
     if not 0 <= e.v_tgt <= 10:
         bad("evaluation", "v_tgt", f"must be in [0, 10] m/s, got {e.v_tgt}")
     from reflexjax.metabolic import MODELS

@@ -87,6 +87,15 @@ def load_run(source: str | Path, config: str | Path | None = None) -> LoadedRun:
 # --- config → rollout ---------------------------------------------------------------------------------------
 
 
+SKIP_BLOCK = 16  # worlds per block when fallen worlds are skipped (docs/performance.md)
+
+
+def skip_block(mode: str) -> int:
+    """``RolloutConfig.skip_block`` for ``[evaluation] skip_fallen``: blocks on a CPU ("auto"), always ("on")
+    or never ("off"); on a GPU a step costs the same for fewer worlds, so blocks would only add latency."""
+    return SKIP_BLOCK if mode == "on" or (mode == "auto" and jax.default_backend() == "cpu") else 0
+
+
 def rollout_config(cfg: Config) -> RolloutConfig:
     """The static rollout settings of a config (``[evaluation]``, ``[body]``, ``[controller]``, ``[schedule]``)."""
     e = cfg.evaluation
@@ -95,6 +104,7 @@ def rollout_config(cfg: Config) -> RolloutConfig:
         muscle_substeps=cfg.body.muscle_substeps,
         muscle_unroll=cfg.body.muscle_unroll,
         chunk=e.chunk,
+        skip_block=skip_block(e.skip_fallen),
         m4_wiring=cfg.controller.m4_wiring,
         metabolic=e.metabolic,
         fall_height=e.fall_height,

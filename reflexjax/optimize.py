@@ -492,14 +492,25 @@ class Optimizer:
     def rule_met(self, run: RunState, sigma: float | None) -> str | None:
         """The convergence rule a run meets after its last generation, or None: ``"sigma"`` when the step
         size ``sigma`` (the logged mean σ; None after a restart) is below ``stop_sigma``, ``"stalled"`` when
-        the best cost so far is at most ``stop_tol`` lower than ``stop_window`` generations earlier."""
+        the best cost so far is at most ``stop_tol`` lower than ``stop_window`` generations earlier, within
+        the current restart. While ``restarts`` has restarts left, neither ends the run: it restarts
+        (:meth:`_maybe_restart`)."""
         o = self.cfg.optimizer
+        if o.restarts != "none" and run.restart < o.max_restarts:
+            return None
         if o.stop_sigma > 0 and sigma is not None and sigma < o.stop_sigma:
             return "sigma"
-        hist = run.best_history or ()
-        if o.stop_window > 0 and len(hist) > o.stop_window and hist[-o.stop_window - 1] - hist[-1] <= o.stop_tol:
+        if self._stalled(run):
             return "stalled"
         return None
+
+    def _stalled(self, run: RunState) -> bool:
+        """The best cost so far has improved by at most ``stop_tol`` over the last ``stop_window`` generations,
+        all of them in the current restart."""
+        o, hist = self.cfg.optimizer, run.best_history or ()
+        if o.stop_window <= 0 or len(hist) <= o.stop_window or hist[-o.stop_window - 1] - hist[-1] > o.stop_tol:
+            return False
+        return run.restart == 0 or run.gen_in_restart > o.stop_window
 
     def _recheck_stop(self, run: RunState, state) -> RunState:
         """A resumed run's convergence stop under the current config: a rule met at the checkpoint still
@@ -644,8 +655,10 @@ class Optimizer:
         )
 
     def _maybe_restart(self, run: RunState, stats: GenStats) -> tuple[RunState, bool]:
-        """IPOP / BIPOP restarts (Hansen 2009) on step-size collapse or stagnation: (``run`` updated, whether
-        it restarts, i.e. the strategy state starts anew at the best parameters)."""
+        """IPOP / BIPOP restarts (Hansen 2009) on step-size collapse (σ below 10⁻³ σ0 or ``stop_sigma``) or
+        stagnation (30 generations without a new best of this restart, or the ``stop_window`` rule,
+        :meth:`_stalled`): (``run`` updated, whether it restarts, i.e. the strategy state starts anew at the
+        best parameters)."""
         o = self.cfg.optimizer
         if o.restarts == "none" or run.restart >= o.max_restarts:
             return run, False
@@ -653,8 +666,8 @@ class Optimizer:
             run = dataclasses.replace(run, best_restart_cost=stats.best, stagnant=0)
         else:
             run = dataclasses.replace(run, stagnant=run.stagnant + 1)
-        collapsed = stats.sigma < 1e-3 * o.sigma0
-        if not (collapsed or run.stagnant >= 30):
+        collapsed = stats.sigma < max(1e-3 * o.sigma0, o.stop_sigma)
+        if not (collapsed or run.stagnant >= 30 or self._stalled(run)):
             return run, False
         restart = run.restart + 1
         large = o.population * 2**restart

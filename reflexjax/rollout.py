@@ -51,6 +51,7 @@ class RolloutConfig:
     muscle_substeps: int = 5  # explicit muscle sub-steps per control step (0.1 ms at 0.5 ms, docs/muscle.md)
     muscle_unroll: int = 1  # sub-steps per iteration of the muscle loop (= muscle_substeps: no inner loop)
     chunk: float = 1.0  # s per scan chunk between early-stop checks
+    skip_block: int = 0  # > 0: worlds per block whose chunk is skipped once all of them fell (Rollout.run)
     m4_wiring: str = "sg_code"  # M4 rows 30 and 32 as in [SG]'s code (spec §10.1; spinal.spinal_step)
     metabolic: str = "umberger2003"
     fall_height: float = 0.8  # trunk CoM below this height above the ground = fall (m)
@@ -691,7 +692,10 @@ class Rollout:
           since the switch step, clipped to K − 1; :func:`scheduled_control`, spec §8, docs/unsteady.md).
           A run with a schedule must start at or before step ``schedule``.
         * ``chunk`` > 0: the steps run in ``while_loop`` chunks of ``chunk`` steps (then the remainder) that
-          stop early once every world has fallen, or once ``watch.done`` holds. No ``record`` then.
+          stop early once every world has fallen, or once ``watch.done`` holds. No ``record`` then. With
+          ``cfg.skip_block`` > 0 and N worlds but no ``watch``, each chunk first orders the worlds alive
+          first, then runs them in blocks of about ``skip_block`` (``lax.map``), skipping every block
+          whose worlds have all fallen (a fallen world's step is the identity, so the result is the same).
         * ``watch``: a carry updated after every step (:class:`Watch`; its functions see the states as ``st``
           is, with the world axis if batched), returned in :attr:`Run.watch`.
         """
@@ -709,15 +713,21 @@ class Rollout:
         stepper = jax.vmap(one) if batched else one
         td0 = jnp.zeros(jnp.shape(st.t), jnp.int32)
 
-        def advance(carry, _):
+        def advance(carry, _, ctrl=ctrl, scn=scn):
             s, td, w = carry
             new, rec, td = stepper(s, ctrl, scn, td)
             w = None if watch is None else watch.update(w, s, new)
             return (new, td, w), rec
 
-        def steps(carry, length: int):
-            return jax.lax.scan(lambda c, x: (advance(c, x)[0], None), carry, None, length=length)[0]  # time loop
+        def steps(carry, length: int, ctrl=ctrl, scn=scn):
+            step = lambda c, x: (advance(c, x, ctrl, scn)[0], None)
+            return jax.lax.scan(step, carry, None, length=length)[0]  # time loop
 
+        blocks = _n_blocks(int(st.t.shape[0]), self.cfg.skip_block) if batched and chunk and watch is None else 1
+        n_worlds = int(st.t.shape[0]) if batched else 1
+        if blocks > 1:
+            steps = _skipping_fallen(steps, ctrl, scn, blocks)
+            st, td0 = _pad_dead(st, blocks), _pad(td0, blocks)
         carry = (st, td0, None if watch is None else watch.init)
         rows = None
         if record is not None:
@@ -750,6 +760,8 @@ class Rollout:
                 carry = jax.lax.cond(jnp.any(carry[0].metrics.alive), lambda c: steps(c, rem), lambda c: c, carry)
         else:
             carry = steps(carry, n)
+        if blocks > 1:  # drop the padding worlds
+            carry = jax.tree.map(lambda a: a[:n_worlds], carry)
         return Run(state=carry[0], rows=rows, watch=carry[2])
 
     @property
@@ -836,3 +848,64 @@ class Rollout:
             return self.summarize(out.state.metrics, out.state.t), out.rows
 
         return jax.jit(run)
+
+
+# --- skipping fallen worlds (Rollout.run, cfg.skip_block) ---------------------------------------------------
+
+
+BLOCKED_BELOW = 0.8  # a block of 16 worlds costs ≈ 1.25× their share of a batch of 80 (docs/performance.md)
+
+
+def _n_blocks(n: int, block: int) -> int:
+    """Blocks for ``n`` worlds of at least ``block`` worlds each (1: no blocking)."""
+    return max(1, n // block) if block > 0 else 1
+
+
+def _pad(tree: Any, blocks: int) -> Any:
+    """Leading axis padded with copies of world 0 to a multiple of ``blocks``."""
+    n = int(jax.tree.leaves(tree)[0].shape[0])
+    pad = (-n) % blocks
+    return tree if not pad else jax.tree.map(lambda a: jnp.concatenate([a, jnp.repeat(a[:1], pad, axis=0)]), tree)
+
+
+def _pad_dead(st: RolloutState, blocks: int) -> RolloutState:
+    """:func:`_pad` for states: the padding worlds have fallen, so they never run."""
+    n = int(st.t.shape[0])
+    st = _pad(st, blocks)
+    alive = st.metrics.alive.at[n:].set(False)
+    return st.replace(metrics=st.metrics.replace(alive=alive))
+
+
+def _skipping_fallen(steps: Callable, ctrl: Any, scn: Any, blocks: int) -> Callable:
+    """``steps(carry, length)`` for N batched worlds that skips fallen ones: when fewer than
+    :data:`BLOCKED_BELOW` of the ``blocks`` equal blocks would hold a living world, it orders the worlds
+    alive first and runs the blocks one after another (``lax.map``), skipping every block whose worlds
+    have all fallen; otherwise it runs all N at once. A fallen world's step returns its state unchanged
+    (:meth:`Rollout._freeze_fallen`), so skipping it changes nothing; on a CPU, where a step's cost grows
+    with the worlds it advances, it saves their time (docs/performance.md)."""
+    ctrl, scn = _pad(ctrl, blocks), _pad(scn, blocks)
+
+    def by_blocks(carry, length: int):
+        st, td, _ = carry
+        n = int(st.t.shape[0])
+        order = jnp.argsort(jnp.where(st.metrics.alive, 0, 1), stable=True)  # alive first
+        split = lambda a: a[order].reshape(blocks, n // blocks, *a.shape[1:])
+
+        def block(x):
+            s, t, c, e = x
+            go = lambda: steps((s, t, None), length, c, e)[:2]
+            return jax.lax.cond(jnp.any(s.metrics.alive), go, lambda: (s, t))
+
+        out = jax.lax.map(block, jax.tree.map(split, (st, td, ctrl, scn)))
+        back = jnp.argsort(order)
+        st, td = jax.tree.map(lambda a: a.reshape(n, *a.shape[2:])[back], out)
+        return st, td, None
+
+    def run(carry, length: int):
+        st = carry[0]
+        size = int(st.t.shape[0]) // blocks
+        live_blocks = (jnp.sum(st.metrics.alive) + size - 1) // size
+        few = live_blocks < BLOCKED_BELOW * blocks
+        return jax.lax.cond(few, lambda c: by_blocks(c, length), lambda c: steps(c, length, ctrl, scn), carry)
+
+    return run

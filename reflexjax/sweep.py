@@ -16,7 +16,7 @@ result exactly like ``reflexjax optimize`` (same keys, so a run's samples are th
 ``--resume`` resumes each run from its own last checkpoint. A run whose worlds all diverge only gets
 worst costs; a run that raises on the host side is marked failed and the others go on.
 
-Runs must agree on everything that is compiled (body, time step, muscle sub-steps, duration, chunk,
+Runs must agree on everything that is compiled (body, time step, muscle sub-steps, duration, chunk, skip_fallen,
 M4 wiring, metabolic model, fall height, initial posture); the initial speed may differ (it enters as
 a per-world offset), and so may terrains (the shared body holds the most tiles and obstacles of any run).
 """

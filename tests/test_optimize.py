@@ -225,6 +225,30 @@ def test_restart_policy(smoke_cfg, smoke_rollout, tmp_path, mode):
         assert pops[0] == 8 and pops[2] == 32 and 2 <= pops[1] <= 16
 
 
+def test_a_stalled_run_restarts_while_it_has_restarts_left(smoke_cfg, smoke_rollout, tmp_path):
+    """With ``restarts``, the stop_window rule restarts the run (from its best, IPOP population) instead of
+    ending it; after the last restart it ends the run, counting only that restart's generations."""
+    import dataclasses
+
+    from reflexjax.optimize import GenStats
+
+    o = dataclasses.replace(smoke_cfg.optimizer, restarts="ipop", max_restarts=1, stop_window=5, stop_tol=0.05)
+    opt = Optimizer(dataclasses.replace(smoke_cfg, optimizer=o), tmp_path, rollout=smoke_rollout[0])
+    flat = (10.0, 10.0, 9.99, 9.99, 9.98, 9.97)  # 0.03 better over 5 generations: stalled
+    host = RunState(40, 0, 4, 40, 9.97, (1.0,), 0.0, best_restart_cost=9.97, best_history=flat)
+    stats = GenStats(40, 9.97, 10.0, 0.02, 0, 4, 1.2, 9.0, 1.0, 1.0, 0, 4)
+    assert opt.rule_met(host, 0.02) is None  # a restart is left: the rule does not end the run
+    host, restarted = opt._maybe_restart(host, stats)
+    assert restarted and (host.restart, host.population, host.gen_in_restart) == (1, 8, 0)
+    assert opt.rule_met(host, None) is None
+    host = dataclasses.replace(host, gen_in_restart=5)  # the window reaches back before the restart
+    assert opt.rule_met(host, 0.02) is None
+    host = dataclasses.replace(host, gen_in_restart=6)
+    assert opt.rule_met(host, 0.02) == "stalled"
+    moving = (10.0, 9.9, 9.8, 9.7, 9.6, 9.5)
+    assert opt.rule_met(dataclasses.replace(host, best_history=moving), 0.02) is None
+
+
 def test_objective_changes_ignores_optimizer_and_start(smoke_cfg, tmp_path):
     """A resume that changes only optimizer settings keeps the best cost; one that changes
     the objective (target speed) is reported, so that old best costs are not ranked against new ones."""
