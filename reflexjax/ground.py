@@ -194,6 +194,36 @@ def _admissible(p: GroundParams, F: jax.Array) -> jax.Array:
     return jnp.concatenate([ft * scale[..., None], fz[..., None]], axis=-1)
 
 
+def spd_solve(A: jax.Array, b: jax.Array) -> jax.Array:
+    """x = A⁻¹ b for one small symmetric positive definite A (n, n) by Cholesky, unrolled over n.
+
+    Plain JAX arithmetic instead of LAPACK's ``potrf``: batched under ``vmap``, the LAPACK custom call on
+    XLA:CPU splits the batch over the thread pool it runs on and waits for the parts, and with two
+    cores that pool can be taken by waiting calls alone (the process then hangs in ``BlockUntilReady``
+    with every thread idle; docs/performance.md). Leading batch axes are allowed.
+    """
+    n = A.shape[-1]
+    cols: list[jax.Array] = []  # cols[j] = L[j:, j]
+    for j in range(n):  # L[j:, j] = (A[j:, j] − Σ_k<j L[j:, k] L[j, k]) / √(·)_jj
+        s = A[..., j:, j]
+        for k in range(j):
+            s = s - cols[k][..., j - k :] * cols[k][..., j - k : j - k + 1]
+        cols.append(s / jnp.sqrt(s[..., :1]))
+    y: list[jax.Array] = []
+    for i in range(n):  # L y = b: y_i = (b_i − Σ_k<i L[i, k] y_k) / L[i, i]
+        acc = b[..., i]
+        for k in range(i):
+            acc = acc - cols[k][..., i - k] * y[k]
+        y.append(acc / cols[i][..., 0])
+    x: list[jax.Array] = [None] * n  # type: ignore[list-item]
+    for i in reversed(range(n)):  # Lᵀ x = y: x_i = (y_i − Σ_k>i L[k, i] x_k) / L[i, i]
+        acc = y[i]
+        for k in range(i + 1, n):
+            acc = acc - cols[i][..., k - i] * x[k]
+        x[i] = acc / cols[i][..., 0]
+    return jnp.stack(x, axis=-1)
+
+
 @struct.dataclass
 class JointTerms:
     """One-sided stiff joint torques integrated with the ground (the soft joint limits, body.soft_limit_terms):
@@ -246,7 +276,7 @@ def contact_step(
         cj = jnp.where(j_on, joints.c, 0.0)
         A = M + dt * (Jf.T @ CJ + jnp.diag(cj))
         rhs = rhs0 + dt * (Jf.T @ fe.reshape(-1) + jnp.where(j_on, joints.tau, 0.0))
-        v_new = jax.scipy.linalg.cho_solve(jax.scipy.linalg.cho_factor(A), rhs)
+        v_new = spd_solve(A, rhs)
         u_new = jnp.einsum("lkcv,v->lkc", J, v_new)
         F = fe - jnp.einsum("lkcd,lkd->lkc", C, u_new)
         tau = jnp.where(j_on, joints.tau - cj * v_new, 0.0)
@@ -255,14 +285,17 @@ def contact_step(
         j_on = j_on & (joints.sign * tau > 0.0)
     # project onto what a ground can do (push, within the friction cone) and a limit can do (push back) and
     # apply that: where the passes left nothing pulling, this is the implicit solution itself
+    F_need = F  # what the spring–dampers ask of the ground: GC4 compares this with μ_stick F_n
     F = _admissible(p, F)
     tau = jnp.where(joints.sign * tau > 0.0, tau, 0.0)
     qacc = d.qacc + mjx_smooth.solve_m(m, d, Jf.T @ F.reshape(-1) + tau)
     u_new = u + dt * jnp.einsum("lkcv,v->lkc", J, qacc)
     # GC4: switches for the next step
     touching = depth > 0.0
-    ft = jnp.linalg.norm(F[..., :2], axis=-1)
-    slips = stick & ((ft > p.mu_stick * F[..., 2]) | (F[..., 2] <= 0.0))
+    # (not the applied F: it is inside the cone by construction, so testing it would leave the switch to
+    # the last bit of a float)
+    ft = jnp.linalg.norm(F_need[..., :2], axis=-1)
+    slips = stick & ((ft > p.mu_stick * F_need[..., 2]) | (F_need[..., 2] <= 0.0))
     sticks = ~stick & (jnp.linalg.norm(u_new[..., :2], axis=-1) < p.v_limit)
     new_stick = touching & ((stick & ~slips) | sticks)
     anchor = jnp.where((sticks & touching)[..., None], pts[..., :2] + dt * u_new[..., :2], state.anchor)

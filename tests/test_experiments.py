@@ -75,7 +75,12 @@ def test_the_ground_of_configs_and_recorded_results() -> None:
     assert cfgmod.Config().body.contact == "paper" and SolverSettings().contact == "paper"
     assert cfgmod.from_recorded({"body": {"variant": "3d"}}, "rec").body.contact == "mujoco"
     assert cfgmod.from_recorded({"body": {"contact": "paper"}}, "rec").body.contact == "paper"
-    for result, ground in (("walk_1p2", "mujoco"), ("walk_1p2_paper_cpu", "paper"), ("rough_ramp", "mujoco")):
+    for result, ground in (
+        ("walk_1p2", "mujoco"),
+        ("walk_1p2_paper_cpu", "paper"),
+        ("walk_1p2_shipped", "paper"),
+        ("rough_ramp", "mujoco"),
+    ):
         cfg = cfgmod.config_from_params_meta(EXP / "results" / result / "best_params.json")
         assert cfg is not None and cfg.body.contact == ground, result
     assert load_config(EXP / "shipped" / "walk_1p2.toml").body.contact == "mujoco"

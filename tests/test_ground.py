@@ -221,22 +221,35 @@ def point_xyz():
 
 @pytest.mark.parametrize("push", [300.0, 380.0])
 def test_stiction_holds_and_sliding_friction(point_xyz, push):
-    """40 kg (W = 392.4 N) on the ground, pushed along x from 1 s on. Below μ_stick W = 353 N the points stick
+    """40 kg (W = 392.4 N) on the ground, pushed along x by a force ramped up over 0.5 s from 1 s on (slowly
+    against the stiction spring's 3.2 Hz, so its force follows the push). Below μ_stick W = 353 N the points stick
     and the ground holds the push (F_x = −P, no motion); above it they slide with F_x = −μ_slide W = −313.9 N and
     the body accelerates at (P − μ_slide W) / m."""
-    n = 800
-    qpos, qvel, f, stick = point_xyz(jnp.zeros(n), jnp.zeros((n, 3)).at[400:, 0].set(push))
+    n = 1200
+    ramp = jnp.clip((jnp.arange(n) - 400) / 200.0, 0.0, 1.0)
+    qpos, qvel, f, stick = point_xyz(jnp.zeros(n), jnp.zeros((n, 3)).at[:, 0].set(push * ramp))
     wgt = 40 * 9.81
     assert float(f[-1, 2]) == pytest.approx(wgt, rel=1e-3)
     if push < P.mu_stick * wgt:
-        assert bool(jnp.all(stick[420:]))
+        assert bool(jnp.all(stick[400:]))
         np.testing.assert_allclose(np.asarray(f[-100:, 0]), -push, rtol=2e-3)
         assert abs(float(qvel[-1, 0])) < 0.01
     else:
-        assert not bool(jnp.any(stick[-300:]))
+        assert not bool(jnp.any(stick[-150:]))
         np.testing.assert_allclose(np.asarray(f[-100:, 0]), -P.mu_slide * wgt, rtol=5e-3)
-        a = (float(qvel[-1, 0]) - float(qvel[-201, 0])) / (200 * 0.0025)
+        a = (float(qvel[-1, 0]) - float(qvel[-101, 0])) / (100 * 0.0025)
         assert a == pytest.approx((push - P.mu_slide * wgt) / 40, rel=0.05)  # 1.65 m/s²
+
+
+def test_a_sudden_push_below_the_cone_slips_on_the_spring_overshoot(point_xyz):
+    """GC4 compares the force stiction asks for with μ_stick F_n: a 300 N step (0.76 W, below μ_stick W) makes the
+    stiction spring overshoot its static 1.9 cm, the demand reaches μ_stick F_n within 0.1 s and the points slip;
+    the same push ramped (above) never does."""
+    n = 480
+    qpos, qvel, f, stick = point_xyz(jnp.zeros(n), jnp.zeros((n, 3)).at[400:, 0].set(300.0))
+    assert bool(jnp.all(stick[399])) and not bool(jnp.all(stick[400:440]))
+    ratio = np.abs(np.asarray(f[400:440, 0])) / np.asarray(f[400:440, 2])
+    assert ratio.max() == pytest.approx(P.mu_stick, rel=1e-4)  # the applied force never leaves the cone
 
 
 def test_sliding_point_sticks_again_once_slow(point_xyz):
