@@ -723,10 +723,12 @@ class Rollout:
             step = lambda c, x: (advance(c, x, ctrl, scn)[0], None)
             return jax.lax.scan(step, carry, None, length=length)[0]  # time loop
 
-        blocks = _n_blocks(int(st.t.shape[0]), self.cfg.skip_block) if batched and chunk and watch is None else 1
+        blocks, groups = (1, 1)
+        if batched and chunk and watch is None:
+            blocks, groups = _n_blocks(int(st.t.shape[0]), self.cfg.skip_block)
         n_worlds = int(st.t.shape[0]) if batched else 1
         if blocks > 1:
-            steps = _skipping_fallen(steps, ctrl, scn, blocks)
+            steps = _skipping_fallen(steps, ctrl, scn, blocks, groups)
             st, td0 = _pad_dead(st, blocks), _pad(td0, blocks)
         carry = (st, td0, None if watch is None else watch.init)
         rows = None
@@ -856,9 +858,21 @@ class Rollout:
 BLOCKED_BELOW = 0.8  # a block of 16 worlds costs ≈ 1.25× their share of a batch of 80 (docs/performance.md)
 
 
-def _n_blocks(n: int, block: int) -> int:
-    """Blocks for ``n`` worlds of at least ``block`` worlds each (1: no blocking)."""
-    return max(1, n // block) if block > 0 else 1
+MAX_GROUP = 8  # blocks per call when all run: at most 8 × 16 = 128 worlds meet one LAPACK custom call
+
+
+def _n_blocks(n: int, block: int) -> tuple[int, int]:
+    """(blocks, groups) for ``n`` worlds: blocks of about ``block`` worlds (at least ``block``, or a little
+    fewer where the block count must grow to split evenly), and the groups of at most :data:`MAX_GROUP` blocks
+    that run one after another when every block runs. Under jaxlib 0.10 on a CPU a batched LAPACK call of
+    more than about 200 matrices (MJX factorises M with one) splits its batch over XLA's thread pool and
+    waits for the parts, which can deadlock a two-core pool (docs/performance.md); 128 never has."""
+    blocks = max(1, n // block) if block > 0 else 1
+    if blocks <= MAX_GROUP:
+        return blocks, 1
+    while blocks % -(-blocks // MAX_GROUP):
+        blocks += 1
+    return blocks, -(-blocks // MAX_GROUP)
 
 
 def _pad(tree: Any, blocks: int) -> Any:
@@ -876,11 +890,12 @@ def _pad_dead(st: RolloutState, blocks: int) -> RolloutState:
     return st.replace(metrics=st.metrics.replace(alive=alive))
 
 
-def _skipping_fallen(steps: Callable, ctrl: Any, scn: Any, blocks: int) -> Callable:
+def _skipping_fallen(steps: Callable, ctrl: Any, scn: Any, blocks: int, groups: int = 1) -> Callable:
     """``steps(carry, length)`` for N batched worlds that skips fallen ones: when fewer than
     :data:`BLOCKED_BELOW` of the ``blocks`` equal blocks would hold a living world, it orders the worlds
     alive first and runs the blocks one after another (``lax.map``), skipping every block whose worlds
-    have all fallen; otherwise it runs all N at once. A fallen world's step returns its state unchanged
+    have all fallen; otherwise it runs all N at once (in ``groups`` equal groups one after another). A fallen
+    world's step returns its state unchanged
     (:meth:`Rollout._freeze_fallen`), so skipping it changes nothing; on a CPU, where a step's cost grows
     with the worlds it advances, it saves their time (docs/performance.md)."""
     ctrl, scn = _pad(ctrl, blocks), _pad(scn, blocks)
@@ -906,6 +921,18 @@ def _skipping_fallen(steps: Callable, ctrl: Any, scn: Any, blocks: int) -> Calla
         size = int(st.t.shape[0]) // blocks
         live_blocks = (jnp.sum(st.metrics.alive) + size - 1) // size
         few = live_blocks < BLOCKED_BELOW * blocks
-        return jax.lax.cond(few, lambda c: by_blocks(c, length), lambda c: steps(c, length, ctrl, scn), carry)
+        return jax.lax.cond(few, lambda c: by_blocks(c, length), lambda c: all_of(c, length), carry)
+
+    def all_of(carry, length: int):
+        if groups == 1:
+            return steps(carry, length, ctrl, scn)
+        st, td, _ = carry
+        n = int(st.t.shape[0])
+        split = lambda a: a.reshape(groups, n // groups, *a.shape[1:])
+        out = jax.lax.map(
+            lambda x: steps((x[0], x[1], None), length, x[2], x[3])[:2], jax.tree.map(split, (st, td, ctrl, scn))
+        )
+        st, td = jax.tree.map(lambda a: a.reshape(n, *a.shape[2:]), out)
+        return st, td, None
 
     return run

@@ -53,6 +53,11 @@ def test_blocks_run_alive_first_and_skip_all_fallen_blocks():
     st = st.replace(metrics=_Met(jnp.ones(n, bool).at[4].set(False)))
     out, _, _ = jax.jit(run, static_argnums=1)((st, jnp.zeros(n, jnp.int32), None), 10)
     np.testing.assert_array_equal(out.runs, np.ones(n))
+    # the same in two groups of two blocks, one group after the other: each world with its own ctrl and scn
+    grouped = ro_mod._skipping_fallen(_fake_steps, ctrl, scn, blocks, groups=2)
+    out, _, _ = jax.jit(grouped, static_argnums=1)((st, jnp.zeros(n, jnp.int32), None), 10)
+    np.testing.assert_array_equal(out.runs, np.ones(n))
+    np.testing.assert_array_equal(out.x, np.where(np.arange(n) == 4, 0.0, 110.0 * np.arange(n)))
 
 
 def test_padding_worlds_have_fallen_and_are_dropped():
@@ -60,7 +65,11 @@ def test_padding_worlds_have_fallen_and_are_dropped():
     padded = ro_mod._pad_dead(st, 4)
     assert padded.x.shape == (8,)
     np.testing.assert_array_equal(padded.metrics.alive, [True] * 5 + [False] * 3)
-    assert ro_mod._n_blocks(144, 32) == 4 and ro_mod._n_blocks(31, 32) == 1 and ro_mod._n_blocks(64, 0) == 1
+    assert ro_mod._n_blocks(144, 32) == (4, 1) and ro_mod._n_blocks(31, 32) == (1, 1)
+    assert ro_mod._n_blocks(64, 0) == (1, 1) and ro_mod._n_blocks(128, 16) == (8, 1)
+    # past 8 blocks they run in groups of at most 8 (≤ 128 worlds per call): 13 blocks become 14 in 2 groups
+    assert ro_mod._n_blocks(144, 16) == (10, 2) and ro_mod._n_blocks(208, 16) == (14, 2)
+    assert ro_mod._n_blocks(384, 16) == (24, 3) and ro_mod._n_blocks(4096, 16) == (256, 32)
 
 
 def test_skip_block_follows_the_backend():
