@@ -656,10 +656,7 @@ class Rollout:
 
         def run(raw: jax.Array, scn: scn_mod.Scenario) -> Summary:
             n = raw.shape[0]
-            pad = (-n) % devices
-            if pad:
-                fill = lambda a: jnp.concatenate([a, jnp.repeat(a[:1], pad, axis=0)])
-                raw, scn = fill(raw), jax.tree.map(fill, scn)
+            raw, scn = _pad((raw, scn), devices)
             out = sharded(raw, scn)
             return jax.tree.map(lambda a: a[:n], out)
 
@@ -693,9 +690,9 @@ class Rollout:
           A run with a schedule must start at or before step ``schedule``.
         * ``chunk`` > 0: the steps run in ``while_loop`` chunks of ``chunk`` steps (then the remainder) that
           stop early once every world has fallen, or once ``watch.done`` holds. No ``record`` then. With
-          ``cfg.skip_block`` > 0 and N worlds but no ``watch``, each chunk first orders the worlds alive
-          first, then runs them in blocks of about ``skip_block`` (``lax.map``), skipping every block
-          whose worlds have all fallen (a fallen world's step is the identity, so the result is the same).
+          ``cfg.skip_block`` > 0 and N worlds but no ``watch``, a chunk in which most blocks of about
+          ``skip_block`` worlds have fallen runs the blocks with a living world only, and a batch of many
+          blocks runs in groups (:func:`_skipping_fallen`, :func:`_n_blocks`).
         * ``watch``: a carry updated after every step (:class:`Watch`; its functions see the states as ``st``
           is, with the world axis if batched), returned in :attr:`Run.watch`.
         """
@@ -865,8 +862,9 @@ def _n_blocks(n: int, block: int) -> tuple[int, int]:
     """(blocks, groups) for ``n`` worlds: blocks of about ``block`` worlds (at least ``block``, or a little
     fewer where the block count must grow to split evenly), and the groups of at most :data:`MAX_GROUP` blocks
     that run one after another when every block runs. Under jaxlib 0.10 on a CPU a batched LAPACK call of
-    more than about 200 matrices (MJX factorises M with one) splits its batch over XLA's thread pool and
-    waits for the parts, which can deadlock a two-core pool (docs/performance.md); 128 never has."""
+    a few hundred matrices (MJX factorises M with one) splits its batch over XLA's thread pool and waits
+    for the parts, which can deadlock a two-core pool (docs/performance.md: 256 and 384 worlds stopped,
+    208 ran for hours)."""
     blocks = max(1, n // block) if block > 0 else 1
     if blocks <= MAX_GROUP:
         return blocks, 1
@@ -894,10 +892,10 @@ def _skipping_fallen(steps: Callable, ctrl: Any, scn: Any, blocks: int, groups: 
     """``steps(carry, length)`` for N batched worlds that skips fallen ones: when fewer than
     :data:`BLOCKED_BELOW` of the ``blocks`` equal blocks would hold a living world, it orders the worlds
     alive first and runs the blocks one after another (``lax.map``), skipping every block whose worlds
-    have all fallen; otherwise it runs all N at once (in ``groups`` equal groups one after another). A fallen
-    world's step returns its state unchanged
-    (:meth:`Rollout._freeze_fallen`), so skipping it changes nothing; on a CPU, where a step's cost grows
-    with the worlds it advances, it saves their time (docs/performance.md)."""
+    have all fallen; otherwise it runs all N at once (in ``groups`` equal groups one after another). A
+    fallen world's step returns its state unchanged (:meth:`Rollout._freeze_fallen`), so skipping it
+    changes nothing; on a CPU, where a step's cost grows with the worlds it advances, it saves their time
+    (docs/performance.md)."""
     ctrl, scn = _pad(ctrl, blocks), _pad(scn, blocks)
 
     def by_blocks(carry, length: int):
