@@ -108,23 +108,35 @@ def bench_c_mujoco(timestep: float, n_steps: int = 20000) -> dict:
     return row
 
 
-def bench_generation(timestep: float, substeps: int, pops: list[int], duration: float, repeats: int) -> list[dict]:
+def bench_generation(
+    timestep: float, substeps: int, pops: list[int], duration: float, repeats: int, config: str = ""
+) -> list[dict]:
+    """One generation's wall time per population: the default config at ``timestep``/``substeps``, or ``config``
+    (its body, scenarios and starting vector as they are) with only the population and duration replaced."""
     import dataclasses
 
     import jax
 
-    from reflexjax.config import Config, OptCfg
+    from reflexjax.config import Config, OptCfg, load_config
     from reflexjax.optimize import Optimizer
 
     rows = []
     for pop in pops:
-        cfg = Config()
-        cfg = dataclasses.replace(
-            cfg,
-            body=dataclasses.replace(cfg.body, timestep=timestep, muscle_substeps=substeps),
-            evaluation=dataclasses.replace(cfg.evaluation, duration=duration, chunk=duration),
-            optimizer=OptCfg(population=pop, generations=1),
-        )
+        if config:
+            cfg = load_config(config)
+            cfg = dataclasses.replace(
+                cfg,
+                evaluation=dataclasses.replace(cfg.evaluation, duration=duration, chunk=duration),
+                optimizer=dataclasses.replace(cfg.optimizer, population=pop, generations=1),
+            )
+        else:
+            cfg = Config()
+            cfg = dataclasses.replace(
+                cfg,
+                body=dataclasses.replace(cfg.body, timestep=timestep, muscle_substeps=substeps),
+                evaluation=dataclasses.replace(cfg.evaluation, duration=duration, chunk=duration),
+                optimizer=OptCfg(population=pop, generations=1),
+            )
         opt = Optimizer(cfg, Path("/tmp/reflexjax_bench"))
         _, _, gen = opt.gen_fn(pop)
         state = opt.init_state(pop, 0, opt.x0)
@@ -138,12 +150,16 @@ def bench_generation(timestep: float, substeps: int, pops: list[int], duration: 
             out = gen(state, opt.key(0, g + 1))
             jax.block_until_ready(out[2])
             times.append(time.perf_counter() - t0)
-        steps = int(round(duration / timestep))
+        steps = int(round(duration / cfg.body.timestep)) * cfg.evaluation.scenarios
         med = statistics.median(times)
         row = {
             "population": pop,
+            "scenarios": cfg.evaluation.scenarios,
+            "config": config or "default",
+            "contact": cfg.body.contact,
+            "muscle_substeps": cfg.body.muscle_substeps,
             "duration_s": duration,
-            "timestep": timestep,
+            "timestep": cfg.body.timestep,
             "generation_wall_s": med,
             "first_call_s": comp,
             "world_steps_per_s": pop * steps / med,
@@ -164,6 +180,8 @@ def main() -> None:
     ap.add_argument("--repeats", type=int, default=3)
     ap.add_argument("--pops", default="")
     ap.add_argument("--gen-duration", type=float, default=20.0)
+    ap.add_argument("--gen-config", default="", help="time generations of this config (population from --pops)")
+    ap.add_argument("--no-steps", action="store_true", help="skip the step table")
     ap.add_argument("--no-c", action="store_true")
     a = ap.parse_args()
     import jax
@@ -178,12 +196,14 @@ def main() -> None:
         "python": platform.python_version(),
         "args": vars(a),
     }
-    res["steps"] = bench_steps(a.timestep, a.substeps, [int(b) for b in a.batches.split(",") if b], a.steps, a.repeats)
+    if not a.no_steps:
+        batches = [int(b) for b in a.batches.split(",") if b]
+        res["steps"] = bench_steps(a.timestep, a.substeps, batches, a.steps, a.repeats)
     if not a.no_c:
         res["c_mujoco"] = bench_c_mujoco(a.timestep)
     if a.pops:
         res["generation"] = bench_generation(
-            a.timestep, a.substeps, [int(p) for p in a.pops.split(",")], a.gen_duration, a.repeats
+            a.timestep, a.substeps, [int(p) for p in a.pops.split(",")], a.gen_duration, a.repeats, a.gen_config
         )
     Path(a.out).parent.mkdir(parents=True, exist_ok=True)
     Path(a.out).write_text(json.dumps(res, indent=2))

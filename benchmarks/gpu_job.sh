@@ -27,7 +27,9 @@
 #   robust_par             the same with the four commands of each gait side by side (shorter device time)
 #   paper                  benchmarks/bench_contact.py (paper ground vs MuJoCo contact at batches 16, 256, 4096; at most
 #                          BENCH_LIMIT s), benchmarks/profile_step.py (PROFILE_BATCHES, at most PROFILE_LIMIT s, with a
-#                          jax.profiler trace summarised into trace_summary.json), then (unless NO_ROUGH is set) the paper-ground rough-terrain gait (optimize
+#                          jax.profiler trace summarised into trace_summary.json), with GEN_POPS=64 one generation of
+#                          shipped/walk_1p2_paper.toml per population (bench_throughput.py --gen-config, at most
+#                          GEN_LIMIT s), then (unless NO_ROUGH is set) the paper-ground rough-terrain gait (optimize
 #                          experiments/rough_ramp_paper.toml from the steady paper-ground gait, resumes from
 #                          runs/rough_ramp_paper) until the limit; tar xzf rough_ramp_paper.tgz at the repo root
 #   repertoire             the repertoire campaign (experiments/repertoire/repertoire.toml: every steady behaviour on
@@ -128,6 +130,8 @@ paper() {  # at most 8 files come back: the stderr of every step goes to paper.e
   timeout ${PROFILE_LIMIT:-200} python benchmarks/profile_step.py --batches ${PROFILE_BATCHES:-16,4096} --out $OUT/profile.json \
     --trace /tmp/trace > $OUT/profile.md 2>> $OUT/paper.err
   cat $OUT/profile.md; cp /tmp/trace/summary.json $OUT/trace_summary.json 2>/dev/null
+  [ -n "$GEN_POPS" ] && timeout ${GEN_LIMIT:-200} python benchmarks/bench_throughput.py --no-steps --no-c --pops $GEN_POPS \
+    --gen-config experiments/shipped/walk_1p2_paper.toml --repeats 2 --out $OUT/generation.json 2>> $OUT/paper.err | grep '^{'
   [ -n "$NO_ROUGH" ] && return
   q=runs/rough_ramp_paper; resume=""; [ -d $q/checkpoints ] && resume="--resume"
   timeout -s TERM -k 40 $((limit - SECONDS)) python -m reflexjax.cli optimize experiments/rough_ramp_paper.toml --out $q \
