@@ -38,9 +38,9 @@ def bench(contact: str, batch: int, steps: int, repeats: int, timestep: float, s
     body = load_body("3d", SolverSettings(timestep=timestep, contact=contact))
     ro = Rollout(body, RolloutConfig(duration=steps * timestep, muscle_substeps=substeps))
     raw = jnp.broadcast_to(jnp.asarray(prm.load_json(MUJOCO_GAIT), jnp.float32), (batch, prm.N_PARAMS))
-    ctrl = jax.vmap(prm.to_control)(raw)
     scn = jax.tree.map(lambda a: jnp.broadcast_to(a, (batch, *jnp.shape(a))), ro.scenario())
-    st0 = jax.vmap(ro.init)(raw)
+    # jitted: op by op, ro.init (an mjx.forward among it) compiles every primitive anew per batch size on a GPU
+    ctrl, st0 = jax.jit(lambda r: (jax.vmap(prm.to_control)(r), jax.vmap(ro.init)(r)))(raw)
     vstep = jax.vmap(lambda s, c, e: ro.step(s, c, e)[0])
 
     @jax.jit

@@ -109,7 +109,7 @@ def bench_c_mujoco(timestep: float, n_steps: int = 20000) -> dict:
 
 
 def bench_generation(
-    timestep: float, substeps: int, pops: list[int], duration: float, repeats: int, config: str = ""
+    timestep: float, substeps: int, pops: list[int], duration: float, repeats: int, config: str = "", devices: int = 1
 ) -> list[dict]:
     """One generation's wall time per population: the default config at ``timestep``/``substeps``, or ``config``
     (its body, scenarios and starting vector as they are) with only the population and duration replaced."""
@@ -129,6 +129,7 @@ def bench_generation(
                 evaluation=dataclasses.replace(cfg.evaluation, duration=duration, chunk=duration),
                 optimizer=dataclasses.replace(cfg.optimizer, population=pop, generations=1),
             )
+            cfg = dataclasses.replace(cfg, run=dataclasses.replace(cfg.run, devices=devices))
         else:
             cfg = Config()
             cfg = dataclasses.replace(
@@ -157,6 +158,7 @@ def bench_generation(
             "scenarios": cfg.evaluation.scenarios,
             "config": config or "default",
             "contact": cfg.body.contact,
+            "devices": cfg.run.devices,
             "muscle_substeps": cfg.body.muscle_substeps,
             "duration_s": duration,
             "timestep": cfg.body.timestep,
@@ -181,6 +183,7 @@ def main() -> None:
     ap.add_argument("--pops", default="")
     ap.add_argument("--gen-duration", type=float, default=20.0)
     ap.add_argument("--gen-config", default="", help="time generations of this config (population from --pops)")
+    ap.add_argument("--gen-devices", type=int, default=1, help="with --gen-config: shard the worlds over N devices")
     ap.add_argument("--no-steps", action="store_true", help="skip the step table")
     ap.add_argument("--no-c", action="store_true")
     a = ap.parse_args()
@@ -203,7 +206,13 @@ def main() -> None:
         res["c_mujoco"] = bench_c_mujoco(a.timestep)
     if a.pops:
         res["generation"] = bench_generation(
-            a.timestep, a.substeps, [int(p) for p in a.pops.split(",")], a.gen_duration, a.repeats, a.gen_config
+            a.timestep,
+            a.substeps,
+            [int(p) for p in a.pops.split(",")],
+            a.gen_duration,
+            a.repeats,
+            a.gen_config,
+            a.gen_devices,
         )
     Path(a.out).parent.mkdir(parents=True, exist_ok=True)
     Path(a.out).write_text(json.dumps(res, indent=2))

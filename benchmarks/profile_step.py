@@ -1,6 +1,6 @@
 """Where one control step's time goes: each phase of ``Rollout.step`` timed alone, at several batch sizes.
 
-The steady paper-ground gait (``experiments/results/walk_1p2_paper_cpu``, in ``experiments/walk_1p2_paper.toml``:
+The shipped gait (``reflexjax/data/walk_1p2.json``, in ``experiments/walk_1p2_paper.toml``:
 2.5 ms steps, 25 muscle sub-steps, the paper ground) is advanced ``--warm`` steps from its initial condition;
 from that state every phase's inputs are computed once, and each phase (vmapped over the batch) then runs
 ``--steps`` times in one jitted ``lax.scan``. A runtime zero e in the loop carry is added to every float
@@ -31,11 +31,12 @@ import reflexjax  # noqa: E402,F401  (silences MJX's import message)
 
 ROOT = Path(__file__).resolve().parent.parent
 CONFIG = ROOT / "experiments" / "walk_1p2_paper.toml"
-PARAMS = ROOT / "experiments" / "results" / "walk_1p2_paper_cpu" / "best_params.json"
+PARAMS = ROOT / "reflexjax" / "data" / "walk_1p2.json"  # the shipped gait
 
 
 def phases(ro, ctrl, scn, st):
     """(name, function, inputs) of every phase of ``ro.step`` at state ``st`` (one world; vmapped later)."""
+    import jax
     import jax.numpy as jnp
     from mujoco import mjx
 
@@ -47,7 +48,7 @@ def phases(ro, ctrl, scn, st):
     body, cfg = ro.body, ro.cfg
     time_now = st.t.astype(jnp.float32) * ro.dt
     model = ro._world_model(st.data, scn)
-    s, load_f = ro._sense(st)
+    terrain = (scn.tile_x, scn.tile_h, scn.obs_pos, scn.obs_size)
 
     def controller(st, s, load_f):
         targets = ro._supraspinal(ctrl, s)
@@ -56,25 +57,26 @@ def phases(ro, ctrl, scn, st):
         eff_line, stim_d = ro._delay_efferents(st, out)
         return aff_line, spinal, eff_line, stim_d
 
-    _, _, _, stim_d = controller(st, s, load_f)
-
     def muscles(m, stim, phi, dphi):
         return mus.step(m, stim, phi, dphi, ro.dt, cfg.muscle_substeps, cfg.muscle_unroll)
-
-    _, mout = muscles(st.muscle, stim_d, s.phi, s.dphi)
-    d_in = ro._apply_forces(st.data, scn, time_now, s, mout)
-    d_fwd = mjx.forward(model, d_in)
-    terrain = (scn.tile_x, scn.tile_h, scn.obs_pos, scn.obs_size)
 
     def ground(d, g, phi, dphi):
         limits = soft_limit_terms(body, phi, dphi, ro.dt)
         return gr.contact_step(body.settings.ground, body.points, model, d, g, terrain, limits)
 
-    qacc, _, wrench = ground(d_fwd, st.ground, s.phi, s.dphi)
-    xfrc = d_fwd.xfrc_applied.at[jnp.asarray(body.points.foot_ids)].add(wrench)
-    d_eul = d_fwd.replace(qacc=qacc, xfrc_applied=xfrc)
+    @jax.jit  # each phase's inputs in one compiled call: op by op, mjx.forward and the step are slow on a GPU
+    def inputs(st):
+        s, load_f = ro._sense(st)
+        stim_d = controller(st, s, load_f)[3]
+        mout = muscles(st.muscle, stim_d, s.phi, s.dphi)[1]
+        d_in = ro._apply_forces(st.data, scn, time_now, s, mout)
+        d_fwd = mjx.forward(model, d_in)
+        qacc, _, wrench = ground(d_fwd, st.ground, s.phi, s.dphi)
+        xfrc = d_fwd.xfrc_applied.at[jnp.asarray(body.points.foot_ids)].add(wrench)
+        d_eul = d_fwd.replace(qacc=qacc, xfrc_applied=xfrc)
+        return s, load_f, stim_d, mout, d_in, d_fwd, d_eul, ro.step(st, ctrl, scn)[0]
 
-    new = ro.step(st, ctrl, scn)[0]
+    s, load_f, stim_d, mout, d_in, d_fwd, d_eul, new = inputs(st)
 
     def bookkeeping(m_out, stim, metrics, t):
         power = jnp.sum(ro.metabolic(m_out, stim))
@@ -198,7 +200,7 @@ def main() -> int:
         cfg = dataclasses.replace(cfg, body=dataclasses.replace(cfg.body, muscle_substeps=a.substeps))
     ro = build_rollout(cfg, duration=1.0)
     raw = jnp.asarray(prm.load_json(a.params), jnp.float32)
-    ctrl = prm.to_control(raw)
+    ctrl = jax.jit(prm.to_control)(raw)
     scn = ro.scenario()
     st = jax.jit(lambda r: jax.lax.fori_loop(0, a.warm, lambda _, s: ro.step(s, ctrl, scn)[0], ro.init(r)))(raw)
     table = phases(ro, ctrl, scn, st)
