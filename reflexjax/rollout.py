@@ -632,13 +632,16 @@ class Rollout:
         )
 
     # -- batched evaluation ---------------------------------------------------------------------------
-    def make_world_fn(self, devices: int = 1) -> Callable[[jax.Array, scn_mod.Scenario], Summary]:
-        """``(raw (N, 82|2×82), scn (N,)) -> Summary (N,)``: one jitted call for N independent worlds.
+    def make_world_fn(self, devices: int = 1) -> Callable[..., Summary]:
+        """``(raw (N, 82|2×82), scn (N,), live (N,) bool = all) -> Summary (N,)``: one jitted call for N
+        independent worlds.
 
         Every world has its own parameters and scenario; the call runs in chunks of ``cfg.chunk`` s and
-        stops early once every world has fallen. With ``devices`` > 1 the world axis is sharded over a
-        1-D mesh of the first ``devices`` JAX devices (``jax.shard_map``; N is padded to a multiple with
-        copies of world 0, which are dropped again); each device stops early on its own worlds.
+        stops early once every world has fallen. A world with ``live`` false starts fallen: it never runs
+        (padding that keeps a batch's shape, and so its compiled program, when the real worlds change).
+        With ``devices`` > 1 the world axis is sharded over a 1-D mesh of the first ``devices`` JAX devices
+        (``jax.shard_map``; N is padded to a multiple with fallen copies of world 0, which are dropped
+        again); each device stops early on its own worlds.
         """
         local = self._local_world_fn()
         if devices <= 1:
@@ -652,12 +655,14 @@ class Rollout:
 
         mesh = Mesh(np.asarray(devs[:devices]), ("world",))
         spec = PartitionSpec("world")
-        sharded = jax.shard_map(local, mesh=mesh, in_specs=(spec, spec), out_specs=spec, check_vma=False)
+        sharded = jax.shard_map(local, mesh=mesh, in_specs=(spec, spec, spec), out_specs=spec, check_vma=False)
 
-        def run(raw: jax.Array, scn: scn_mod.Scenario) -> Summary:
+        def run(raw: jax.Array, scn: scn_mod.Scenario, live: jax.Array | None = None) -> Summary:
             n = raw.shape[0]
+            live = jnp.ones((n,), bool) if live is None else live
             raw, scn = _pad((raw, scn), devices)
-            out = sharded(raw, scn)
+            live = jnp.concatenate([live, jnp.zeros(((-n) % devices,), bool)])
+            out = sharded(raw, scn, live)
             return jax.tree.map(lambda a: a[:n], out)
 
         return jax.jit(run)
@@ -768,17 +773,22 @@ class Rollout:
         """Control steps before a schedule may switch (0 = no schedule)."""
         return int(round(self.cfg.switch_time / self.dt)) if self.cfg.switch_time > 0 else 0
 
-    def _local_world_fn(self) -> Callable[[jax.Array, scn_mod.Scenario], Summary]:
+    def _local_world_fn(self) -> Callable[..., Summary]:
         n_sw = self.switch_steps
 
-        def run(raw: jax.Array, scn: scn_mod.Scenario) -> Summary:
+        def start(st: RolloutState, live: jax.Array | None) -> RolloutState:
+            if live is None:
+                return st
+            return st.replace(metrics=st.metrics.replace(alive=st.metrics.alive & live))
+
+        def run(raw: jax.Array, scn: scn_mod.Scenario, live: jax.Array | None = None) -> Summary:
             n = raw.shape[0]
             qvel0 = jnp.broadcast_to(self.qvel0, (n, self.qvel0.shape[0]))
             qvel0 = qvel0.at[:, 0].add(scn.v0_offset)
             qpos0 = jnp.broadcast_to(self.qpos0, (n, self.qpos0.shape[0]))
             if not n_sw:
                 ctrls = jax.vmap(prm.to_control)(raw)
-                st = jax.vmap(self.init)(raw, qpos0, qvel0)
+                st = start(jax.vmap(self.init)(raw, qpos0, qvel0), live)
                 st = self.run(st, ctrls, scn, self.n_steps, chunk=self.chunk_steps).state
                 return jax.vmap(self.summarize)(st.metrics, st.t)
             if raw.ndim != 3:
@@ -786,7 +796,7 @@ class Rollout:
             # spec §8 unsteady behaviours: set 0 until switch_time, then one more set per touch-down; the
             # early-stop chunks restart at the switch
             seq = jax.vmap(jax.vmap(prm.to_control))(raw)
-            st = jax.vmap(self.init)(raw[:, 0], qpos0, qvel0)
+            st = start(jax.vmap(self.init)(raw[:, 0], qpos0, qvel0), live)
             st = self.run(st, seq, scn, n_sw, schedule=n_sw, chunk=self.chunk_steps).state
             st = self.run(st, seq, scn, self.n_steps - n_sw, schedule=n_sw, chunk=self.chunk_steps).state
             return jax.vmap(self.summarize)(st.metrics, st.t)

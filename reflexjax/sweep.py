@@ -10,9 +10,10 @@ A sweep file lists runs, each an ordinary experiment config::
     seed = 3                          # optional overrides: seed, generations, population
 
 Every generation asks each active run's CMA-ES for its population, concatenates all worlds
-(Σ runs × population × scenarios) into **one** call of the shared rollout, splits the summaries and
-tells each run its own costs. Each run keeps its own strategy state, checkpoints, ``log.jsonl`` and
-result exactly like ``reflexjax optimize`` (same keys, so a run's samples are those of the single run);
+(Σ runs × population × scenarios, padded with fallen worlds to :func:`batch_size`) into **one** call of
+the shared rollout, splits the summaries and tells each run its own costs. Each run keeps its own
+strategy state, checkpoints, ``log.jsonl`` and result exactly like ``reflexjax optimize`` (same keys, so a
+run's samples are those of the single run);
 ``--resume`` resumes each run from its own last checkpoint. A run whose worlds all diverge only gets
 worst costs; a run that raises on the host side is marked failed and the others go on.
 
@@ -44,6 +45,15 @@ from reflexjax.optimize import Interrupted, Optimizer, StopRequest, check_memory
 RUN_KEYS = {"name", "config", "seed", "generations", "population"}
 SWEEP_KEYS = {"out", "generations"}
 OVERRIDE_SECTIONS = {"run", "body", "initial", "controller", "evaluation", "optimizer"}
+
+
+def batch_size(n: int) -> int:
+    """The world count a sweep generation of ``n`` worlds runs at: ``n`` rounded up to a multiple of
+    max(16, 2^⌈log₂ n⌉ / 8). A run's new population (a restart) or a run's end then seldom changes the
+    compiled shape; the fallen padding is less than 16 worlds or a quarter of ``n`` (a CPU skips it in
+    blocks of 16, ``[evaluation] skip_fallen``)."""
+    step = max(16, (1 << max(n - 1, 1).bit_length()) // 8)
+    return -(-n // step) * step
 
 
 @dataclasses.dataclass(frozen=True)
@@ -175,34 +185,81 @@ class Sweep:
         self.asym = any(o.asym for o in self.opts)
         self._fns: dict[tuple, Any] = {}
 
-    def _gen(self, active: tuple[tuple[int, int], ...]):
-        """The jitted generation of the active runs ``((run, population), ...)``."""
-        if active in self._fns:
-            return self._fns[active]
-        opts = self.opts
+    def _ask(self, i: int, population: int):
+        """Run ``i``'s jitted ask at ``population``: (state, key) → (tell key, population, state, raw, scn)."""
+        fn = self._fns.get(("ask", i, population))
+        if fn is None:
+            o = self.opts[i]
 
-        def generation(states, keys):
-            pops, tells, raws, scns, new_states = [], [], [], [], []
-            for (i, pop_n), st, k in zip(active, states, keys, strict=True):
-                k_tell, pop, st = opts[i].ask(pop_n, st, k)
-                raw, scn = opts[i].worlds(pop)
+            def ask(state, key):
+                k_tell, pop, state = o.ask(population, state, key)
+                raw, scn = o.worlds(pop)
                 if self.asym and raw.ndim == 2:
                     raw = jnp.broadcast_to(raw[:, None, :], (raw.shape[0], 2, raw.shape[1]))
-                pops.append(pop), tells.append(k_tell), raws.append(raw), scns.append(scn), new_states.append(st)
-            summ = self.world(jnp.concatenate(raws), jax.tree.map(lambda *a: jnp.concatenate(a), *scns))
-            out_states, fits, summs, k0 = [], [], [], 0
-            for (i, pop_n), st, k_tell, pop, raw in zip(active, new_states, tells, pops, raws, strict=True):
-                n = raw.shape[0]
-                part = jax.tree.map(lambda a, k0=k0, n=n: a[k0 : k0 + n], summ)
-                fit, part = opts[i].score(part)
-                out_states.append(opts[i].tell(pop_n, k_tell, pop, fit, st))
-                fits.append(fit), summs.append(part)
-                k0 += n
-            return tuple(out_states), tuple(pops), tuple(fits), tuple(summs)
+                return k_tell, pop, state, raw, scn
 
-        fn = jax.jit(generation)
-        self._fns[active] = fn
+            fn = self._fns["ask", i, population] = jax.jit(ask)
         return fn
+
+    def _tell(self, i: int, population: int):
+        """Run ``i``'s jitted score and tell: (state, tell key, population, summaries) → (state, fit, summary)."""
+        fn = self._fns.get(("tell", i, population))
+        if fn is None:
+            o = self.opts[i]
+
+            def tell(state, k_tell, pop, summ):
+                fit, summ = o.score(summ)
+                return o.tell(population, k_tell, pop, fit, state), fit, summ
+
+            fn = self._fns["tell", i, population] = jax.jit(tell)
+        return fn
+
+    def _join(self, sizes: tuple[int, ...]):
+        """Jitted (raws, scns) → (raw, scn, live) of :func:`batch_size` worlds: the runs' worlds, then fallen
+        copies of the first."""
+        fn = self._fns.get(("join", sizes))
+        if fn is None:
+            n = sum(sizes)
+            pad = batch_size(n) - n
+
+            def join(raws, scns):
+                cat = lambda *a: jnp.concatenate([*a, jnp.repeat(a[0][:1], pad, axis=0)])
+                return cat(*raws), jax.tree.map(cat, *scns), jnp.arange(n + pad) < n
+
+            fn = self._fns["join", sizes] = jax.jit(join)
+        return fn
+
+    def _split(self, sizes: tuple[int, ...]):
+        """Jitted summaries of the batch → one per run (the padding dropped)."""
+        fn = self._fns.get(("split", sizes))
+        if fn is None:
+            starts = [int(k) for k in np.cumsum((0, *sizes[:-1]))]
+
+            def split(summ):
+                return tuple(
+                    jax.tree.map(lambda a, k=k, n=n: a[k : k + n], summ) for k, n in zip(starts, sizes, strict=True)
+                )
+
+            fn = self._fns["split", sizes] = jax.jit(split)
+        return fn
+
+    def _generation(self, active: tuple[tuple[int, int], ...], states, keys):
+        """One generation of the active runs ``((run, population), ...)``: every run's ask, one world call on
+        the worlds of all (padded to :func:`batch_size`, so that a run whose population changes or that ends
+        seldom recompiles the rollout), every run's tell. Returns (states, populations, fits, summaries)."""
+        asked = [self._ask(i, p)(st, k) for (i, p), st, k in zip(active, states, keys, strict=True)]
+        sizes = tuple(int(a[3].shape[0]) for a in asked)
+        summ = self.world(*self._join(sizes)(tuple(a[3] for a in asked), tuple(a[4] for a in asked)))
+        told = [
+            self._tell(i, p)(a[2], a[0], a[1], part)
+            for (i, p), a, part in zip(active, asked, self._split(sizes)(summ), strict=True)
+        ]
+        return (
+            tuple(t[0] for t in told),
+            tuple(a[1] for a in asked),
+            tuple(t[1] for t in told),
+            tuple(t[2] for t in told),
+        )
 
     def run(
         self,
@@ -278,10 +335,9 @@ class Sweep:
             )
             if not active:
                 break
-            fn = self._gen(active)
             keys = tuple(self.opts[i].key(run_states[i].restart, run_states[i].gen_in_restart) for i, _ in active)
             t0 = time.perf_counter()
-            new_states, pops, fits, summs = fn(tuple(states[i] for i, _ in active), keys)
+            new_states, pops, fits, summs = self._generation(active, tuple(states[i] for i, _ in active), keys)
             jax.block_until_ready(fits)
             wall = time.perf_counter() - t0
             gen_walls.append(wall)

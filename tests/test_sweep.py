@@ -9,7 +9,7 @@ import pytest
 from conftest import ROOT, call_cli
 
 from reflexjax.errors import UserError
-from reflexjax.sweep import Sweep, load_sweep
+from reflexjax.sweep import Sweep, batch_size, load_sweep
 
 EXP = ROOT / "experiments" / "smoke"
 
@@ -72,6 +72,23 @@ def test_sweep_one_call_per_generation_and_per_run_state(sweep_result):
     assert all(r["fallen"] == r["population"] for r in blow) and all(r["best"] >= 2e5 for r in blow)
     ok = [json.loads(ln) for ln in (out / "stairs" / "log.jsonl").read_text().splitlines()]
     assert all(r["best"] < 2e5 and np.isfinite(r["best"]) for r in ok)
+
+
+def test_batch_size_pads_to_coarse_multiples():
+    """n rounded up to a multiple of max(16, 2^⌈log₂ n⌉ / 8): 400 → 448 (steps of 64), 461 → 512."""
+    assert [batch_size(n) for n in (12, 16, 17, 100, 129, 400, 448, 449, 461, 1000)] == [
+        16,
+        16,
+        32,
+        112,
+        160,
+        448,
+        448,
+        512,
+        512,
+        1024,
+    ]
+    assert all(0 <= batch_size(n) - n < max(16, n / 4) and batch_size(n) % 16 == 0 for n in range(1, 3000))
 
 
 def test_sweep_run_matches_its_single_run(sweep_result, tmp_path):

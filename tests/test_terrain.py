@@ -239,3 +239,20 @@ def test_world_fn_equals_solo_run(terrain_rollout):
     assert pair.fell[1]  # 2.5 kN sideways for 0.5 s
     for name in ("distance", "energy", "steps", "fell"):
         np.testing.assert_array_equal(getattr(pair, name)[0], getattr(pair2, name)[0], err_msg=name)
+
+
+def test_world_fn_live_mask(terrain_rollout):
+    """A world whose ``live`` is false starts fallen and never moves; the others are as without the mask."""
+    ro, world = terrain_rollout
+    raw = jnp.asarray(prm.default_raw(), jnp.float32)
+    stairs = ro.scenario()
+    wild = stairs.replace(
+        push_force=jnp.asarray([0.0, 5000.0, 0.0]), push_t0=jnp.asarray(0.0), push_t1=jnp.asarray(0.5)
+    )
+    raws, scns = jnp.stack([raw, raw]), sc.stack([stairs, wild])
+    free = jax.tree.map(np.asarray, world(raws, scns))
+    masked = jax.tree.map(np.asarray, world(raws, scns, jnp.asarray([True, False])))
+    assert not free.fell[0] and free.fell[1]
+    assert masked.fell[1] and abs(masked.distance[1]) < 1e-6 and masked.steps[1] == 0 and masked.energy[1] == 0.0
+    for name in ("distance", "energy", "steps", "fell"):
+        np.testing.assert_array_equal(getattr(masked, name)[0], getattr(free, name)[0], err_msg=name)
