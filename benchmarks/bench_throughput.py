@@ -109,10 +109,19 @@ def bench_c_mujoco(timestep: float, n_steps: int = 20000) -> dict:
 
 
 def bench_generation(
-    timestep: float, substeps: int, pops: list[int], duration: float, repeats: int, config: str = "", devices: int = 1
+    timestep: float,
+    substeps: int,
+    pops: list[int],
+    duration: float,
+    repeats: int,
+    config: str = "",
+    devices: int = 1,
+    unrolls: tuple[int, ...] = (0,),
 ) -> list[dict]:
     """One generation's wall time per population: the default config at ``timestep``/``substeps``, or ``config``
-    (its body, scenarios and starting vector as they are) with only the population and duration replaced."""
+    (its body, scenarios and starting vector as they are) with only the population and duration replaced, and
+    the muscle sub-steps unrolled per loop iteration (``[body] muscle_unroll``) for each of ``unrolls`` (0: the
+    config's)."""
     import dataclasses
 
     import jax
@@ -121,7 +130,7 @@ def bench_generation(
     from reflexjax.optimize import Optimizer
 
     rows = []
-    for pop in pops:
+    for pop, unroll in ((p, u) for p in pops for u in unrolls):
         if config:
             cfg = load_config(config)
             cfg = dataclasses.replace(
@@ -130,6 +139,8 @@ def bench_generation(
                 optimizer=dataclasses.replace(cfg.optimizer, population=pop, generations=1),
             )
             cfg = dataclasses.replace(cfg, run=dataclasses.replace(cfg.run, devices=devices))
+            if unroll:
+                cfg = dataclasses.replace(cfg, body=dataclasses.replace(cfg.body, muscle_unroll=unroll))
         else:
             cfg = Config()
             cfg = dataclasses.replace(
@@ -160,6 +171,7 @@ def bench_generation(
             "contact": cfg.body.contact,
             "devices": cfg.run.devices,
             "muscle_substeps": cfg.body.muscle_substeps,
+            "muscle_unroll": cfg.body.muscle_unroll,
             "duration_s": duration,
             "timestep": cfg.body.timestep,
             "generation_wall_s": med,
@@ -184,6 +196,7 @@ def main() -> None:
     ap.add_argument("--gen-duration", type=float, default=20.0)
     ap.add_argument("--gen-config", default="", help="time generations of this config (population from --pops)")
     ap.add_argument("--gen-devices", type=int, default=1, help="with --gen-config: shard the worlds over N devices")
+    ap.add_argument("--gen-unroll", default="0", help="with --gen-config: muscle_unroll values (0: the config's)")
     ap.add_argument("--no-steps", action="store_true", help="skip the step table")
     ap.add_argument("--no-c", action="store_true")
     a = ap.parse_args()
@@ -213,6 +226,7 @@ def main() -> None:
             a.repeats,
             a.gen_config,
             a.gen_devices,
+            tuple(int(u) for u in a.gen_unroll.split(",")),
         )
     Path(a.out).parent.mkdir(parents=True, exist_ok=True)
     Path(a.out).write_text(json.dumps(res, indent=2))
