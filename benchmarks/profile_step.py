@@ -178,6 +178,8 @@ def main() -> int:
     ap.add_argument("--repeats", type=int, default=3)
     ap.add_argument("--warm", type=int, default=200, help="steps from the initial condition before timing")
     ap.add_argument("--substeps", type=int, default=0, help="muscle sub-steps (default: the config's)")
+    ap.add_argument("--unroll", type=int, default=0, help="muscle sub-steps per loop iteration (default: the config's)")
+    ap.add_argument("--jacobian", default="", help='"dense" or "sparse" mass matrix (default: the config\'s)')
     ap.add_argument("--config", default=str(CONFIG))
     ap.add_argument("--params", default=str(PARAMS))
     ap.add_argument("--only", default="", help="only the phases whose names start with one of these (comma-separated)")
@@ -198,6 +200,10 @@ def main() -> int:
     cfg = load_config(a.config)
     if a.substeps:
         cfg = dataclasses.replace(cfg, body=dataclasses.replace(cfg.body, muscle_substeps=a.substeps))
+    if a.unroll:
+        cfg = dataclasses.replace(cfg, body=dataclasses.replace(cfg.body, muscle_unroll=a.unroll))
+    if a.jacobian:
+        cfg = dataclasses.replace(cfg, body=dataclasses.replace(cfg.body, jacobian=a.jacobian))
     ro = build_rollout(cfg, duration=1.0)
     raw = jnp.asarray(prm.load_json(a.params), jnp.float32)
     ctrl = jax.jit(prm.to_control)(raw)
@@ -217,6 +223,8 @@ def main() -> int:
         "timestep_s": ro.dt,
         "muscle_substeps": ro.cfg.muscle_substeps,
         "contact": ro.body.settings.contact,
+        "muscle_unroll": ro.cfg.muscle_unroll,
+        "jacobian": ro.body.settings.jacobian,
     }
     rows = []
     batches = [int(b) for b in a.batches.split(",")]

@@ -59,9 +59,11 @@ class SolverSettings:
     friction: float = 0.9
     contact: str = "paper"  # "paper" (spec §1.3 forces, reflexjax.ground) or "mujoco" (soft contact constraints)
     ground: gr.GroundParams = gr.GroundParams()  # constants of the paper ground
+    jacobian: str = "dense"  # the mass matrix's layout: "dense" (LAPACK / cuSolver Cholesky) or "sparse" (MJX's own)
 
 
 CONTACT_KINDS = ("mujoco", "paper")
+JACOBIANS = ("dense", "sparse")
 
 
 @dataclasses.dataclass(frozen=True, eq=False)
@@ -127,6 +129,9 @@ def load_mj_model(
         model.opt.integrator = getattr(mujoco.mjtIntegrator, f"mjINT_{settings.integrator.upper()}")
     except AttributeError as e:
         raise UserError(f"unknown solver or integrator in solver settings: {e}") from None
+    if settings.jacobian not in JACOBIANS:
+        raise UserError(f"body jacobian must be one of {JACOBIANS}, got {settings.jacobian!r}")
+    model.opt.jacobian = getattr(mujoco.mjtJacobian, f"mjJAC_{settings.jacobian.upper()}")
     if settings.contact not in CONTACT_KINDS:
         raise UserError(f"body contact must be one of {CONTACT_KINDS}, got {settings.contact!r}")
     for gid in range(model.ngeom):

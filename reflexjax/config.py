@@ -20,7 +20,7 @@ from pathlib import Path
 from typing import Any
 
 from reflexjax import delay as dl
-from reflexjax.body import CONTACT_KINDS, InitialCondition, SolverSettings
+from reflexjax.body import CONTACT_KINDS, JACOBIANS, InitialCondition, SolverSettings
 from reflexjax.errors import UserError
 from reflexjax.ground import GroundParams
 from reflexjax.params import free_indices
@@ -52,6 +52,7 @@ class BodyCfg:
     contact_dampratio: float = 1.0  # [R] > 1: overdamped ground (a point pushed into a higher patch is not thrown)
     friction: float = 0.9
     contact: str = "paper"  # "paper" (spec §1.3 point forces, no solver) or "mujoco" (MuJoCo soft contact)
+    jacobian: str = "dense"  # mass-matrix layout: "dense" (LAPACK / cuSolver Cholesky) or "sparse" (MJX's own)
     # the paper ground's constants (spec §1.3; contact = "paper")
     ground_k_n: float = GroundParams.k_n  # N/m per point, normal stiffness
     ground_v_n_max: float = GroundParams.v_n_max  # m/s, normal relaxation speed
@@ -83,6 +84,7 @@ class BodyCfg:
             friction=self.friction,
             contact=self.contact,
             ground=self.ground(),
+            jacobian=self.jacobian,
         )
 
 
@@ -376,6 +378,8 @@ def validate(cfg: Config, base_dir: Path | None = None) -> None:
         bad("body", "contact_timeconst", f"must exceed 2 x timestep ({2 * b.timestep:g} s)")
     if b.contact not in CONTACT_KINDS:
         bad("body", "contact", f"must be one of {CONTACT_KINDS}, got {b.contact!r}")
+    if b.jacobian not in JACOBIANS:
+        bad("body", "jacobian", f"must be one of {JACOBIANS}, got {b.jacobian!r}")
     b.ground().validate(f"{cfg.source}: [body]")
     if not 0.1 <= b.contact_dampratio <= 20:
         bad("body", "contact_dampratio", f"must be in [0.1, 20], got {b.contact_dampratio}")

@@ -363,6 +363,7 @@ class Sweep:
             if len(gen_walls) % progress_every == 0:
                 print(
                     f"sweep gen {max(run_states[i].generation for i, _ in active)} worlds {n_worlds} "
+                    f"({batch_size(n_worlds)} run) "
                     f"wall {wall:.2f}s | " + " | ".join(line),
                     file=sys.stderr,
                     flush=True,

@@ -255,3 +255,27 @@ def test_step_up_launch_depends_on_contact_damping(dampratio):
         assert max(v) > 0.7 and max(z) > 0.04 + 0.01  # launched: 1 cm and more above the surface
     else:
         assert max(v) < 0.1 and max(z) < 0.04  # still rising out of the patch, never airborne
+
+
+def test_sparse_mass_matrix_gives_the_dense_accelerations():
+    """``[body] jacobian = "sparse"`` (MJX's own factorisation) and "dense" (LAPACK) solve M q̈ = τ alike."""
+    from reflexjax.body import SolverSettings
+    from reflexjax.errors import UserError
+
+    tau = np.random.default_rng(3).normal(0.0, 30.0, 14)
+    out = {}
+    for jac in ("dense", "sparse"):
+        body = load_body("3d", SolverSettings(timestep=0.0025, jacobian=jac))
+        assert body.mj_model.opt.jacobian == getattr(mujoco.mjtJacobian, f"mjJAC_{jac.upper()}")
+        d = mjx.make_data(body.mjx_model)
+        q, v = initial_qpos_qvel(body, InitialCondition())
+        d = d.replace(
+            qpos=jnp.asarray(q, jnp.float32),
+            qvel=jnp.asarray(v, jnp.float32),
+            qfrc_applied=jnp.asarray(tau, jnp.float32),
+        )
+        out[jac] = np.asarray(jax.jit(mjx.forward)(body.mjx_model, d).qacc)
+    assert np.all(np.isfinite(out["dense"])) and np.abs(out["dense"]).max() > 1.0
+    np.testing.assert_allclose(out["sparse"], out["dense"], rtol=1e-3, atol=1e-3)
+    with pytest.raises(UserError, match="body jacobian must be one of"):
+        load_body("3d", SolverSettings(jacobian="banded"))
