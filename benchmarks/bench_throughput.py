@@ -168,7 +168,7 @@ def bench_generation(
             "population": pop,
             "scenarios": cfg.evaluation.scenarios,
             "config": config or "default",
-            "contact": cfg.body.contact,
+            "contact": getattr(cfg.body, "contact", "mujoco"),  # configs that predate the key: MuJoCo contact
             "devices": cfg.run.devices,
             "muscle_substeps": cfg.body.muscle_substeps,
             "muscle_unroll": cfg.body.muscle_unroll,
