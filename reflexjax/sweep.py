@@ -184,6 +184,7 @@ class Sweep:
             o.scns = o.scns.replace(v0_offset=o.scns.v0_offset + dv)
         self.asym = any(o.asym for o in self.opts)
         self._fns: dict[tuple, Any] = {}
+        self._worlds: list[int] = []  # the real worlds of every generation run by this object
 
     def _ask(self, i: int, population: int):
         """Run ``i``'s jitted ask at ``population``: (state, key) → (tell key, population, state, raw, scn)."""
@@ -301,7 +302,9 @@ class Sweep:
                 "median_generation_s": float(np.median(gen_walls)) if gen_walls else None,
                 "generation_wall_s": float(np.sum(gen_walls)),
                 "total_wall_s": time.perf_counter() - t_start,
-                "worlds_per_generation": worlds,
+                "worlds_per_generation": self._worlds[-1] if self._worlds else worlds,
+                "worlds_range": [min(self._worlds), max(self._worlds)] if self._worlds else [worlds, worlds],
+                "batch_sizes": sorted({batch_size(n) for n in self._worlds}),
             }
             if stop.signal is not None:
                 summary["stopped_by"] = stop.signal
@@ -360,6 +363,7 @@ class Sweep:
                     except OSError:
                         pass
             n_worlds = sum(p * self.opts[i].n_scen for i, p in active)
+            self._worlds.append(n_worlds)
             if len(gen_walls) % progress_every == 0:
                 print(
                     f"sweep gen {max(run_states[i].generation for i, _ in active)} worlds {n_worlds} "

@@ -61,7 +61,7 @@ def sweep_result(tmp_path_factory, blowup_cfg):
 def test_sweep_one_call_per_generation_and_per_run_state(sweep_result):
     tmp, out, s1, s2 = sweep_result
     assert s1["generation_calls"] == 1 and s2["generation_calls"] == 1  # all three runs in one call each time
-    assert s2["worlds_per_generation"] == 4 + 4 + 4
+    assert s2["worlds_per_generation"] == 4 + 4 + 4 and s2["worlds_range"] == [12, 12] and s2["batch_sizes"] == [16]
     for name in ("stairs", "slope", "blowup"):
         log = [json.loads(ln) for ln in (out / name / "log.jsonl").read_text().splitlines()]
         assert [r["generation"] for r in log] == [1, 2], name
