@@ -226,16 +226,23 @@ def test_worlds_with_different_terrains_one_call(terrain_rollout):
     assert d_push > d_flat + 0.05  # 60 N·s forward (0.75 m/s for 80 kg) over 0.2 s
 
 
-def test_world_fn_equals_solo_run(terrain_rollout):
-    """A world's result does not depend on what the other worlds of the call do."""
-    ro, world = terrain_rollout
+def _stairs_and_wild(ro):
+    """Two worlds of the public vector on the stairs, the second pushed 2.5 kN sideways for 0.5 s; and the
+    scenarios of the first twice."""
     raw = jnp.asarray(prm.default_raw(), jnp.float32)
     stairs = ro.scenario()
     wild = stairs.replace(
         push_force=jnp.asarray([0.0, 5000.0, 0.0]), push_t0=jnp.asarray(0.0), push_t1=jnp.asarray(0.5)
     )
-    pair = jax.tree.map(np.asarray, world(jnp.stack([raw, raw]), sc.stack([stairs, wild])))
-    pair2 = jax.tree.map(np.asarray, world(jnp.stack([raw, raw]), sc.stack([stairs, stairs])))
+    return jnp.stack([raw, raw]), sc.stack([stairs, wild]), sc.stack([stairs, stairs])
+
+
+def test_world_fn_equals_solo_run(terrain_rollout):
+    """A world's result does not depend on what the other worlds of the call do."""
+    ro, world = terrain_rollout
+    raws, scns, calm = _stairs_and_wild(ro)
+    pair = jax.tree.map(np.asarray, world(raws, scns))
+    pair2 = jax.tree.map(np.asarray, world(raws, calm))
     assert pair.fell[1]  # 2.5 kN sideways for 0.5 s
     for name in ("distance", "energy", "steps", "fell"):
         np.testing.assert_array_equal(getattr(pair, name)[0], getattr(pair2, name)[0], err_msg=name)
@@ -244,12 +251,7 @@ def test_world_fn_equals_solo_run(terrain_rollout):
 def test_world_fn_live_mask(terrain_rollout):
     """A world whose ``live`` is false starts fallen and never moves; the others are as without the mask."""
     ro, world = terrain_rollout
-    raw = jnp.asarray(prm.default_raw(), jnp.float32)
-    stairs = ro.scenario()
-    wild = stairs.replace(
-        push_force=jnp.asarray([0.0, 5000.0, 0.0]), push_t0=jnp.asarray(0.0), push_t1=jnp.asarray(0.5)
-    )
-    raws, scns = jnp.stack([raw, raw]), sc.stack([stairs, wild])
+    raws, scns, _ = _stairs_and_wild(ro)
     free = jax.tree.map(np.asarray, world(raws, scns))
     masked = jax.tree.map(np.asarray, world(raws, scns, jnp.asarray([True, False])))
     assert not free.fell[0] and free.fell[1]
