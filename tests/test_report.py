@@ -222,6 +222,23 @@ def test_report_scores_with_the_config_evaluation(traced, tmp_path: Path, smoke_
     assert far.evaluation["cost_branch"] == "fell" and far.evaluation["cost"] > plain.evaluation["cost"]
 
 
+def test_report_puts_evaluate_beside_the_recording(traced, tmp_path: Path, smoke_cfg):
+    """With ``evaluated``, summary.md has a `reflexjax evaluate` column beside the recorded run's."""
+    import dataclasses
+
+    _, run = traced
+    other = dataclasses.replace(run.summary, distance=run.summary.distance + 1.0)  # a stand-in for evaluate's
+    rep = report.write_report(tmp_path / "both", run, smoke_cfg.evaluation, evaluated=other)
+    md = (tmp_path / "both" / "summary.md").read_text()
+    assert "| quantity | `reflexjax evaluate` | recorded |" in md
+    row = next(ln for ln in md.splitlines() if ln.startswith("| distance_m |"))
+    assert (
+        row
+        == f"| distance_m | {report._fmt(rep.evaluate['distance_m'])} | {report._fmt(rep.evaluation['distance_m'])} |"
+    )
+    assert rep.evaluate["distance_m"] == pytest.approx(rep.evaluation["distance_m"] + 1.0, abs=1e-3)
+
+
 def test_shipped_gait_is_package_data(root: Path):
     """`reflexjax demo` reads the shipped gait from the package (an installed wheel has no experiments/)."""
     gait = report.shipped_gait()

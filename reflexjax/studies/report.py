@@ -454,8 +454,9 @@ class Report:
     files: list[Path]
     average: CycleAverage
     r: dict[str, float]
-    evaluation: dict[str, Any]
+    evaluation: dict[str, Any]  # of the recorded run (the figures)
     reference: hr.Reference | None = None
+    evaluate: dict[str, Any] | None = None  # of the same call as `reflexjax evaluate`, where one was made
 
 
 Y_CLIP = 1.5  # activation panels: transient contributions beyond this are cut off
@@ -472,6 +473,7 @@ def write_report(
     t_from: float = T_FROM,
     last: int | None = None,
     reference: hr.ReferenceSet | hr.Reference | None = None,
+    evaluated: Any = None,
 ) -> Report:
     """Write the four figures, ``summary.md`` and ``cycle.csv`` of a traced rollout into ``out``.
 
@@ -479,6 +481,9 @@ def write_report(
     target speed and ``min_distance``, as ``reflexjax evaluate`` scores it. ``reference`` (from
     :func:`reflexjax.studies.reference.load_dataset`; None: no human curves) gives the grey bands and the R
     values; of a dataset with speed classes, the class closest to the run's mean speed is used.
+    ``evaluated`` (the Summary of :func:`~reflexjax.evaluate.evaluate_raw`, the call of ``reflexjax evaluate``)
+    puts its numbers beside the recording's in summary.md: the recording is another compiled program, and a
+    walking gait amplifies its rounding differences (docs/performance.md).
     """
     out = output_dir(out)
     tr = run.trace
@@ -487,6 +492,7 @@ def write_report(
     cycles = gait_cycles(tr, leg, min_swing)
     avg = normalise_cycle(tr.t, cycle_signals(tr, mass, leg), cycles, t_from=t_from, last=last)
     ev = evaluation_summary(run.summary, evaluation)
+    ev_eval = None if evaluated is None else evaluation_summary(evaluated, evaluation)
     ref = select_reference(reference, ev.get("speed_mps"), run.rollout.body)
     r = reference_r(avg, ref)
     who = LEG_NAMES[leg]
@@ -502,9 +508,9 @@ def write_report(
         steps = transition_steps(tr, sw, run.n_sets, min_swing)
         _transition_figure(out / "transition.png", tr, steps, sw)
         names.append("transition.png")
-    _write_markdown(out / "summary.md", run, avg, r, ev, leg, dict(meta or {}), steps, ref)
+    _write_markdown(out / "summary.md", run, avg, r, ev, leg, dict(meta or {}), steps, ref, ev_eval)
     files = [out / f for f in names]
-    return Report(out=out, files=files, average=avg, r=r, evaluation=ev, reference=ref)
+    return Report(out=out, files=files, average=avg, r=r, evaluation=ev, reference=ref, evaluate=ev_eval)
 
 
 def _write_csv(path: Path, avg: CycleAverage) -> None:
@@ -556,6 +562,7 @@ def _write_markdown(
     meta: Mapping[str, Any],
     steps: Sequence[Mapping[str, float]] | None = None,
     ref: hr.Reference | None = None,
+    ev_eval: Mapping[str, Any] | None = None,
 ) -> None:
     tr = run.trace
     t = np.asarray(tr.t)
@@ -570,10 +577,20 @@ def _write_markdown(
         "",
         "## Evaluation",
         "",
-        "| quantity | value |",
-        "|---|---|",
     ]
-    lines += [f"| {k} | {_fmt(v)} |" for k, v in ev.items()]
+    if ev_eval is None:
+        lines += ["| quantity | value |", "|---|---|"]
+        lines += [f"| {k} | {_fmt(v)} |" for k, v in ev.items()]
+    else:
+        lines += [
+            "`reflexjax evaluate` is the same call as that command; *recorded* is the run the figures show. They",
+            "are two compiled programs, and a walking gait amplifies their rounding differences",
+            "(docs/performance.md), so near a threshold (d_steady < 0.1 m) the two can disagree.",
+            "",
+            "| quantity | `reflexjax evaluate` | recorded |",
+            "|---|---|---|",
+        ]
+        lines += [f"| {k} | {_fmt(ev_eval.get(k))} | {_fmt(v)} |" for k, v in ev.items()]
     dur = [c.duration for c in avg.used]
     lines += [
         "",
@@ -642,12 +659,15 @@ def report_command(
     refs = open_reference(reference, "report")
     raw, cfg, params = load_run(source, config)
     run = run_trace(cfg, raw, duration)
+    with Status().stage("evaluating (the same call as `reflexjax evaluate`)"):
+        evaluated = evaluate_raw(run.rollout, raw)
     rep = write_report(
         out,
         run,
         cfg.evaluation,
         meta={"params": params, "config": cfg.source, "duration_s": run.rollout.cfg.duration},
         reference=refs,
+        evaluated=evaluated,
     )
     _print_report(rep)
     return 0
@@ -657,6 +677,12 @@ def _print_report(rep: Report) -> None:
     avg = rep.average
     print(f"report in {rep.out}: {', '.join(f.name for f in rep.files)}")
     print(f"  {avg.note}; stance {avg.stance_pct:.1f} %")
+    if rep.evaluate is not None and any(rep.evaluate.get(k) != rep.evaluation.get(k) for k in ("fell", "steady")):
+        e, t = rep.evaluate, rep.evaluation
+        print(
+            f"  note: `reflexjax evaluate` gives fell {e.get('fell')}, steady {e.get('steady')}; the recorded run "
+            f"fell {t.get('fell')}, steady {t.get('steady')} (two programs, rounding amplified: summary.md)"
+        )
     if rep.reference is None:
         print("  R vs human: no reference")
     else:
@@ -767,7 +793,7 @@ def demo_command(out: str, duration: float, reference: str | None = None) -> int
             "duration_s": run.rollout.cfg.duration,
             "device": summary["device"],
         }
-        rep = write_report(out_dir, run, cfg.evaluation, meta=meta, reference=refs)
+        rep = write_report(out_dir, run, cfg.evaluation, meta=meta, reference=refs, evaluated=evaluated)
     summary["report"] = {
         "dir": str(out_dir),
         "cycles": rep.average.n_used if not rep.average.partial else 0,
