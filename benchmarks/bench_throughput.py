@@ -135,12 +135,11 @@ def bench_generation(
             cfg = load_config(config)
             cfg = dataclasses.replace(
                 cfg,
+                run=dataclasses.replace(cfg.run, devices=devices),
+                body=dataclasses.replace(cfg.body, muscle_unroll=unroll or cfg.body.muscle_unroll),
                 evaluation=dataclasses.replace(cfg.evaluation, duration=duration, chunk=duration),
                 optimizer=dataclasses.replace(cfg.optimizer, population=pop, generations=1),
             )
-            cfg = dataclasses.replace(cfg, run=dataclasses.replace(cfg.run, devices=devices))
-            if unroll:
-                cfg = dataclasses.replace(cfg, body=dataclasses.replace(cfg.body, muscle_unroll=unroll))
         else:
             cfg = Config()
             cfg = dataclasses.replace(

@@ -281,7 +281,7 @@ class Sweep:
         run_states, states, status = [], [], {}
         gen_walls: list[float] = []
         worlds = sum(r.cfg.optimizer.population * o.n_scen for r, o in zip(self.runs, self.opts, strict=True))
-        check_memory(self.rollout, worlds, self.runs[0].cfg.run.devices, f"sweep of {len(self.runs)} runs")
+        check_memory(self.rollout, batch_size(worlds), self.runs[0].cfg.run.devices, f"sweep of {len(self.runs)} runs")
         t_start = time.perf_counter()
         lk = claim_folders(self.runs, self.out, resume, overwrite)
         try:
