@@ -63,6 +63,16 @@ def _assert_same_result(ref: Path, other: Path) -> None:
     assert _summary(other) == _summary(ref)
 
 
+def _catches_sigterm(pid: int) -> bool:
+    """Whether process `pid` has a handler for SIGTERM (Linux: the SigCgt mask of /proc/PID/status)."""
+    try:
+        text = Path(f"/proc/{pid}/status").read_text()
+    except OSError:
+        return False
+    mask = next(int(ln.split()[1], 16) for ln in text.splitlines() if ln.startswith("SigCgt:"))
+    return bool(mask >> (signal.SIGTERM - 1) & 1)
+
+
 def _popen(*args: str) -> subprocess.Popen:
     env = dict(os.environ)
     env["PYTHONPATH"] = str(ROOT) + os.pathsep + env.get("PYTHONPATH", "")
@@ -456,9 +466,11 @@ def test_kill_9_at_random_moments_then_resume_gives_the_uninterrupted_result(ref
         n_logged = len(rf.read_log(out / "log.jsonl")[0])
         p = _popen("optimize", str(SMOKE), "--out", str(out), *(["--resume"] if k else []))
         t_start = time.perf_counter()
-        # (the SIGTERMs after Python's first 5 s: until reflexjax.cli is loaded, a signal takes its default
-        # action, before anything is written)
-        t_stop = t_start + rng.uniform(0.5 if kills < 5 else 5.0, 0.6 * wall)
+        t_stop = t_start + rng.uniform(0.5, 0.6 * wall)
+        if kills == 5:  # until the CLI's handler is installed a SIGTERM takes its default action (nothing written)
+            while not _catches_sigterm(p.pid) and p.poll() is None:
+                time.sleep(0.02)
+            t_stop = time.perf_counter() + rng.uniform(0.0, max(1.0, 0.6 * wall - 5.0))
         # kills 2 and 4: a random moment within 6 s of the process's first new log line (its generation's
         # checkpoint, the next generation, the final selection), while generations remain
         after_log = rng.uniform(0.0, 6.0) if kills in (1, 3) and n_logged < n_gens else None
