@@ -16,6 +16,7 @@ import difflib
 import math
 import os
 import tomllib
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -23,7 +24,7 @@ from reflexjax import delay as dl
 from reflexjax.body import CONTACT_KINDS, JACOBIANS, InitialCondition, SolverSettings
 from reflexjax.errors import UserError
 from reflexjax.ground import GroundParams
-from reflexjax.params import free_indices
+from reflexjax.params import N_PARAMS, free_indices
 from reflexjax.terrain import TerrainCfg
 
 STRATEGIES = ("cma_es", "sep_cma_es", "open_es")
@@ -140,6 +141,8 @@ class OptCfg:
     # inside final_speed_tol keeps the single-world re-evaluation (other batch shape, device) in the band
     free: tuple[str, ...] = ()  # parameter and group names CMA-ES searches; the others keep the start's values
     # (() = all 82)
+    sigma_scale: tuple[tuple[str, float], ...] = ()  # (parameter or group name, factor): its initial step is
+    # sigma0 × factor (pycma's CMA_stds); () = one σ0 for every coordinate
     stop_sigma: float = 0.0  # end after the first generation whose σ (mean step size) is below this (0 = off)
     stop_window: int = 0  # end once the best cost so far has improved by at most stop_tol over this many
     stop_tol: float = 0.0  # generations (absolute cost units; stop_window 0 = off)
@@ -207,9 +210,25 @@ def _closest(name: str, options) -> str:
 
 #: (section, key) of the keys that hold a list of strings (every other list holds numbers)
 STRING_LISTS = {("optimizer", "free")}
+#: (section, key) of the keys that hold a table of names to numbers (recorded as [name, number] pairs)
+NAME_TABLES = {("optimizer", "sigma_scale")}
 
 
-def _typed(value: Any, default: Any, where: str, strings: bool = False) -> Any:
+def _typed(value: Any, default: Any, where: str, strings: bool = False, table: bool = False) -> Any:
+    if table:
+        pairs = list(value.items()) if isinstance(value, dict) else value
+        if not isinstance(pairs, list) or any(
+            not isinstance(kv, list | tuple)
+            or len(kv) != 2
+            or not isinstance(kv[0], str)
+            or isinstance(kv[1], bool)
+            or not isinstance(kv[1], int | float)
+            for kv in pairs
+        ):
+            raise UserError(f"{where}: expected a table of names to numbers, got {_short(value)}")
+        if len(pairs) > 1000:
+            raise UserError(f"{where}: at most 1000 names, got {len(pairs)}")
+        return tuple((k, _finite(v, where)) for k, v in pairs)
     if strings:
         if not isinstance(value, list) or any(not isinstance(v, str) for v in value):
             raise UserError(f"{where}: expected a list of strings, got {_short(value)}")
@@ -279,7 +298,11 @@ def check_data(data: dict[str, Any], source: str) -> dict[str, dict[str, Any]]:
             if key not in names:
                 raise UserError(f"{source}: unknown key '{key}' in [{sec}]{_closest(key, names)}")
             vals[key] = _typed(
-                value, getattr(defaults, key), f"{source}: [{sec}] {key}", strings=(sec, key) in STRING_LISTS
+                value,
+                getattr(defaults, key),
+                f"{source}: [{sec}] {key}",
+                strings=(sec, key) in STRING_LISTS,
+                table=(sec, key) in NAME_TABLES,
             )
         sections[sec] = vals
     return sections
@@ -330,6 +353,19 @@ def from_recorded(data: dict[str, Any], source: str) -> Config:
     if isinstance(data.get("schedule"), dict):
         data["schedule"].update(before="", after="")
     return from_dict(data, source=source)
+
+
+def _check_sigma_scale(o: OptCfg, searched: set[int], bad: Callable[[str], None]) -> None:
+    """Names, factors and reach of ``[optimizer] sigma_scale``."""
+    try:
+        free_indices(tuple(k for k, _ in o.sigma_scale))
+    except ValueError as err:
+        bad(str(err))
+    for name, f in o.sigma_scale:
+        if not 1e-3 <= f <= 1e3:
+            bad(f"{name} = {f:g}: a factor must be in [1e-3, 1e3]")
+        if not searched & set(free_indices((name,))):
+            bad(f"scales {name!r}, which [optimizer] free does not search")
 
 
 def validate(cfg: Config, base_dir: Path | None = None) -> None:
@@ -446,9 +482,10 @@ def validate(cfg: Config, base_dir: Path | None = None) -> None:
     if not isinstance(o.free, tuple) or any(not isinstance(x, str) for x in o.free):
         bad("optimizer", "free", f"must be a list of parameter or group names, got {o.free!r}")
     try:
-        free_indices(o.free)
+        free = free_indices(o.free)
     except ValueError as err:
         bad("optimizer", "free", str(err))
+    _check_sigma_scale(o, set(free or range(N_PARAMS)), lambda msg: bad("optimizer", "sigma_scale", msg))
     if not 0 <= o.stop_sigma < o.sigma0:
         bad("optimizer", "stop_sigma", f"must be in [0, sigma0 = {o.sigma0:g}) (0 = off), got {o.stop_sigma}")
     if o.stop_sigma > 0 and o.strategy == "open_es":

@@ -92,6 +92,24 @@ def free_coords(cfg: Config, dimensions: int) -> np.ndarray | None:
     return np.concatenate([s * prm.N_PARAMS + idx for s in range(dimensions // prm.N_PARAMS)])
 
 
+def sigma_scales(cfg: Config, dimensions: int) -> np.ndarray | None:
+    """The σ multipliers (d,) of the searched coordinates of a whole vector of ``dimensions`` = sets · 82 under
+    ``[optimizer] sigma_scale`` (1 for a parameter it does not name), or None when it names none.
+
+    CMA-ES then searches z with raw = x0 + s ⊙ (z − x0) (x0 the start, s these factors), so its initial
+    distribution is N(x0, σ0² diag(s²)) in the raw parameters: pycma's ``CMA_stds``, a diagonal scaling of the
+    search space that CMA-ES's covariance adaptation would otherwise have to learn (Hansen 2016, "The CMA
+    Evolution Strategy: A Tutorial", Appendix B)."""
+    if not cfg.optimizer.sigma_scale:
+        return None
+    per = np.ones(prm.N_PARAMS)
+    for name, factor in cfg.optimizer.sigma_scale:
+        per[list(prm.free_indices((name,)))] = factor
+    whole = np.tile(per, dimensions // prm.N_PARAMS)
+    idx = free_coords(cfg, dimensions)
+    return whole if idx is None else whole[idx]
+
+
 def make_strategy(cfg: Config, population: int, x0: jax.Array):
     o = cfg.optimizer
     if o.strategy == "cma_es":
@@ -167,6 +185,9 @@ class Optimizer:
         self.start_raw = jnp.asarray(self._start64, jnp.float32)
         self.free = free_coords(cfg, int(self.start_raw.shape[0]))
         self.x0 = self.start_raw if self.free is None else self.start_raw[self.free]
+        scale = sigma_scales(cfg, int(self.start_raw.shape[0]))
+        #: σ multipliers of the searched coordinates ([optimizer] sigma_scale); None: the raw parameters
+        self.scale = None if scale is None else jnp.asarray(scale, jnp.float32)
         self.v_tgt = cfg.evaluation.v_tgt
         self._strats: dict[int, Any] = {}
         self._gen_fns: dict[int, Any] = {}
@@ -191,7 +212,11 @@ class Optimizer:
 
     def expand(self, x):
         """Search vectors (…, d) → whole vectors (…, D): the start vector with the free coordinates replaced
-        (the identity when all are free)."""
+        (the identity when all are free and none is scaled), each at x0 + s (z − x0) under ``sigma_scale``."""
+        if self.scale is not None:
+            x = jnp.asarray(x)
+            x0 = self.x0.astype(x.dtype)
+            x = x0 + self.scale.astype(x.dtype) * (x - x0)
         if self.free is None:
             return x
         x = jnp.asarray(x)
@@ -199,8 +224,13 @@ class Optimizer:
         return full.at[..., self.free].set(x)
 
     def project(self, x):
-        """Whole vectors (…, D) → their searched coordinates (…, d) (the identity when all are free)."""
-        return x if self.free is None else jnp.asarray(x)[..., self.free]
+        """Whole vectors (…, D) → their search vectors (…, d) (the inverse of :meth:`expand`)."""
+        v = x if self.free is None else jnp.asarray(x)[..., self.free]
+        if self.scale is None:
+            return v
+        v = jnp.asarray(v)
+        x0 = self.x0.astype(v.dtype)
+        return x0 + (v - x0) / self.scale.astype(v.dtype)
 
     def _split(self, x):
         """Whole vectors (…, D) → (…, 82) / (…, 2, 82) / (…, steps, 82)."""
@@ -318,11 +348,12 @@ class Optimizer:
             "strategy": o.strategy,
             "dimensions": int(np.size(self.x0)),
             "free": free_names(o.free),
+            "sigma_scale": {name: f for name, f in o.sigma_scale},
         }
 
     def _check_settings(self, run: RunState) -> None:
-        """Refuse to resume a run whose population, seed, strategy, dimensions or free parameters differ from
-        the checkpoint's."""
+        """Refuse to resume a run whose population, seed, strategy, dimensions, free parameters or σ scales
+        differ from the checkpoint's."""
         old = dict(run.settings or {})
         if not old:  # a checkpoint from before settings were recorded: the run's config.json
             try:
@@ -336,6 +367,7 @@ class Optimizer:
                 old = {}
             old["dimensions"] = len(run.best_params)
         old.setdefault("free", [])  # recorded before [optimizer] free existed: all 82 were searched
+        old.setdefault("sigma_scale", {})  # or before sigma_scale: one σ0 for all
         new = self.settings()
         diff = [f"{k} {old[k]!r} -> {new[k]!r}" for k in new if k in old and old[k] != new[k]]
         if diff:
@@ -930,7 +962,13 @@ _UNRECORDED = {
     ("body", "muscle_unroll"),
 }
 # keys a resume may not change (checked against the checkpoint by Optimizer._check_settings)
-_FIXED = {("optimizer", "population"), ("run", "seed"), ("optimizer", "strategy"), ("optimizer", "free")}
+_FIXED = {
+    ("optimizer", "population"),
+    ("run", "seed"),
+    ("optimizer", "strategy"),
+    ("optimizer", "free"),
+    ("optimizer", "sigma_scale"),
+}
 
 
 def setting_changes(old_config: Path, new: dict[str, Any]) -> dict[str, tuple[Any, Any]]:

@@ -68,6 +68,12 @@ def test_group_names_never_name_a_parameter():
         ("stop_window = 1.5", "expected an integer"),
         ("stop_tol = 0.5", "without stop_window"),
         ("stop_window = 3\nstop_tol = -1.0", "stop_tol"),
+        ("sigma_scale = { thetatgt = 2.0 }", "did you mean 'theta_tgt'"),
+        ("sigma_scale = { stance = 2.0, theta_tgt = 3.0 }", "'theta_tgt' twice (by 'stance' and 'theta_tgt')"),
+        ("sigma_scale = { theta_tgt = 0.0 }", "theta_tgt = 0: a factor must be in [1e-3, 1e3]"),
+        ('free = ["l_clr"]\nsigma_scale = { theta_tgt = 2.0 }', "scales 'theta_tgt', which [optimizer] free"),
+        ('sigma_scale = ["theta_tgt"]', "expected a table of names to numbers"),
+        ('sigma_scale = { theta_tgt = "x" }', "expected a table of names to numbers"),
     ],
 )
 def test_bad_free_and_stop_keys_exit_2_with_one_line(tmp_path, text, needle):
@@ -99,6 +105,30 @@ def test_free_coordinates_of_every_set(smoke_cfg, smoke_rollout, tmp_path):
     assert np.asarray(opt.params_of(x)).shape == (1, 2, prm.N_PARAMS)
     assert opt.settings()["free"] == ["l_clr"] and opt.settings()["dimensions"] == 2
     assert Optimizer(override(smoke_cfg, "optimizer", free=prm.GROUPS), tmp_path, rollout=smoke_rollout[0]).free is None
+
+
+def test_sigma_scale_is_a_diagonal_initial_covariance(smoke_cfg, smoke_rollout, tmp_path):
+    """``sigma_scale = {alpha0_s = 0.25}`` with free = [l_clr, alpha0_s]: the search vector z maps to raw =
+    x0 + s (z − x0), s = (0.25, 1) in code order, project inverts it, and a fresh CMA-ES state's samples have
+    the raw standard deviations σ0 · s (σ0 = 0.05: 0.0125 and 0.05; 4000 samples, 5 % sampling error)."""
+    import jax
+    import jax.numpy as jnp
+
+    cfg = override(smoke_cfg, "optimizer", free=FREE, sigma_scale=(("alpha0_s", 0.25),), population=4000)
+    opt = Optimizer(cfg, tmp_path, rollout=smoke_rollout[0])
+    ia, il = prm.INDEX["alpha0_s"], prm.INDEX["l_clr"]
+    x0 = np.asarray(opt.x0)
+    np.testing.assert_array_equal(np.asarray(opt.scale), [0.25, 1.0])
+    full = np.asarray(opt.expand(jnp.asarray(x0 + np.array([0.4, -0.1], np.float32))))
+    np.testing.assert_allclose(full[[ia, il]], [x0[0] + 0.1, x0[1] - 0.1], rtol=0, atol=1e-6)
+    np.testing.assert_allclose(np.asarray(opt.project(full)), x0 + [0.4, -0.1], rtol=0, atol=1e-6)
+    strat, sparams = opt.strategy(4000)
+    pop, _ = strat.ask(jax.random.key(0), opt.init_state(4000, 0, opt.x0), sparams)
+    raw = np.asarray(opt.expand(pop))
+    np.testing.assert_allclose(raw[:, [ia, il]].std(axis=0), [0.0125, 0.05], rtol=0.05)
+    np.testing.assert_allclose(raw[:, [ia, il]].mean(axis=0), x0, atol=0.005)
+    assert opt.settings()["sigma_scale"] == {"alpha0_s": 0.25}
+    assert Optimizer(override(cfg, "optimizer", sigma_scale=()), tmp_path, rollout=smoke_rollout[0]).scale is None
 
 
 # -- a subset: written files are whole vectors; resume continues identically --------------------------------
@@ -139,16 +169,18 @@ def test_subset_resume_continues_as_the_uninterrupted_run(subset_runs):
 
 
 @pytest.mark.parametrize(
-    "free, needle",
+    "free, scale, needle",
     [
-        (("l_clr", "dalpha"), "changed free ['alpha0_s', 'l_clr'] -> ['l_clr', 'dalpha']"),
-        ((), "dimensions 2 -> 82, free ['alpha0_s', 'l_clr'] -> []"),
+        (("l_clr", "dalpha"), (), "changed free ['alpha0_s', 'l_clr'] -> ['l_clr', 'dalpha']"),
+        ((), (), "dimensions 2 -> 82, free ['alpha0_s', 'l_clr'] -> []"),
+        (FREE, (("l_clr", 0.5),), "changed sigma_scale {} -> {'l_clr': 0.5}"),
     ],
 )
-def test_resume_refuses_changed_free(subset_runs, smoke_rollout, tmp_path, free, needle):
+def test_resume_refuses_changed_free(subset_runs, smoke_rollout, tmp_path, free, scale, needle):
     cfg, a, _ = subset_runs
     shutil.copytree(a, tmp_path / "run", ignore=shutil.ignore_patterns(rf.LOCK_NAME))
-    opt = Optimizer(override(cfg, "optimizer", free=free), tmp_path / "run", rollout=smoke_rollout[0])
+    cfg = override(cfg, "optimizer", free=free, sigma_scale=scale)
+    opt = Optimizer(cfg, tmp_path / "run", rollout=smoke_rollout[0])
     with pytest.raises(UserError, match="cannot resume with changed") as err:
         opt.start(resume=True)
     opt.release()
