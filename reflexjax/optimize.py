@@ -97,9 +97,8 @@ def sigma_scales(cfg: Config, dimensions: int) -> np.ndarray | None:
     ``[optimizer] sigma_scale`` (1 for a parameter it does not name), or None when it names none.
 
     CMA-ES then searches z with raw = x0 + s ⊙ (z − x0) (x0 the start, s these factors), so its initial
-    distribution is N(x0, σ0² diag(s²)) in the raw parameters: pycma's ``CMA_stds``, a diagonal scaling of the
-    search space that CMA-ES's covariance adaptation would otherwise have to learn (Hansen 2016, "The CMA
-    Evolution Strategy: A Tutorial", Appendix B)."""
+    distribution is N(x0, σ0² diag(s²)) in the raw parameters (pycma's ``CMA_stds``): a diagonal scaling of the
+    search space that CMA-ES's covariance adaptation would otherwise have to learn."""
     if not cfg.optimizer.sigma_scale:
         return None
     per = np.ones(prm.N_PARAMS)
