@@ -212,13 +212,14 @@ class Optimizer:
     def expand(self, x):
         """Search vectors (…, d) → whole vectors (…, D): the start vector with the free coordinates replaced
         (the identity when all are free and none is scaled), each at x0 + s (z − x0) under ``sigma_scale``."""
+        if self.scale is None and self.free is None:
+            return x
+        x = jnp.asarray(x)
         if self.scale is not None:
-            x = jnp.asarray(x)
             x0 = self.x0.astype(x.dtype)
             x = x0 + self.scale.astype(x.dtype) * (x - x0)
         if self.free is None:
             return x
-        x = jnp.asarray(x)
         full = jnp.broadcast_to(self.start_raw.astype(x.dtype), (*x.shape[:-1], self.start_raw.shape[0]))
         return full.at[..., self.free].set(x)
 
