@@ -45,7 +45,7 @@ class BodyCfg:
     variant: str = "3d"  # "3d" or "2d" (sagittal)
     timestep: float = 0.0005  # s, control = physics step; must realise every delay of spec §3
     muscle_substeps: int = 5  # 0.1 ms explicit muscle sub-steps at the 0.5 ms default step (docs/muscle.md)
-    muscle_unroll: int = 1  # sub-steps unrolled per loop iteration (muscle_substeps = one fused loop body; GPU)
+    muscle_unroll: int = 0  # sub-steps per muscle-loop iteration; 0: all in one loop body on a GPU, 1 on the CPU
     solver: str = "Newton"
     iterations: int = 4
     ls_iterations: int = 8
@@ -133,6 +133,8 @@ class OptCfg:
     checkpoint_every: int = 10
     learning_rate: float = 0.05  # open_es: optax Adam learning rate
     final_samples: int = 0  # populations drawn from the final distribution for the final selection
+    final_alone: int = 0  # 0: every candidate re-evaluated alone; N: all in one batch first, then the best N
+    # of that screen (and the best so far) alone
     final_speed_tol: float = 0.05  # m/s: final selection prefers steady sets this close to v_tgt
     final_scenarios: str = "first"  # final selection ranks by scenario 0 alone ("first") or by the run's
     # fitness over all S scenarios ("all": rough ground, where one seed lets a slow non-faller win)
@@ -404,8 +406,12 @@ def validate(cfg: Config, base_dir: Path | None = None) -> None:
             bad("body", "timestep", f"= {b.timestep * 1e3:g} ms: {err}")
     if b.muscle_substeps < 1:
         bad("body", "muscle_substeps", f"must be >= 1, got {b.muscle_substeps}")
-    if not 1 <= b.muscle_unroll <= b.muscle_substeps:
-        bad("body", "muscle_unroll", f"must be in [1, muscle_substeps = {b.muscle_substeps}], got {b.muscle_unroll}")
+    if not 0 <= b.muscle_unroll <= b.muscle_substeps:
+        bad(
+            "body",
+            "muscle_unroll",
+            f"must be in [0, muscle_substeps = {b.muscle_substeps}] (0: by device), got {b.muscle_unroll}",
+        )
     if b.solver not in ("Newton", "CG"):
         bad("body", "solver", f"must be 'Newton' or 'CG', got {b.solver!r}")
     if b.iterations < 1 or b.ls_iterations < 1:
@@ -467,6 +473,8 @@ def validate(cfg: Config, base_dir: Path | None = None) -> None:
         bad("optimizer", "checkpoint_every", f"must be in [1, 10^7], got {o.checkpoint_every}")
     if o.final_samples < 0 or o.final_samples > 100:
         bad("optimizer", "final_samples", f"must be in [0, 100], got {o.final_samples}")
+    if not 0 <= o.final_alone <= 1000:
+        bad("optimizer", "final_alone", f"must be in [0, 1000] (0: every candidate alone), got {o.final_alone}")
     if not 0 <= o.target_speed_tol <= o.final_speed_tol:
         bad(
             "optimizer",

@@ -25,7 +25,16 @@ import numpy as np
 
 from reflexjax import params as prm
 from reflexjax.body import load_body
-from reflexjax.config import Config, EvalCfg, OptCfg, RunCfg, config_from_params_meta, from_recorded, load_config
+from reflexjax.config import (
+    BodyCfg,
+    Config,
+    EvalCfg,
+    OptCfg,
+    RunCfg,
+    config_from_params_meta,
+    from_recorded,
+    load_config,
+)
 from reflexjax.cost import C0, cost_for
 from reflexjax.errors import UserError
 from reflexjax.progress import Status
@@ -96,13 +105,22 @@ def skip_block(mode: str) -> int:
     return SKIP_BLOCK if mode == "on" or (mode == "auto" and jax.default_backend() == "cpu") else 0
 
 
+def muscle_unroll(body: BodyCfg) -> int:
+    """``[body] muscle_unroll`` for this backend; 0 means every sub-step in one loop body on a GPU (a rolled loop
+    waits on the host once per iteration there) and a rolled loop on the CPU, where unrolling is slower
+    (docs/performance.md). Unrolling changes no result."""
+    if body.muscle_unroll:
+        return body.muscle_unroll
+    return body.muscle_substeps if jax.default_backend() == "gpu" else 1
+
+
 def rollout_config(cfg: Config) -> RolloutConfig:
     """The static rollout settings of a config (``[evaluation]``, ``[body]``, ``[controller]``, ``[schedule]``)."""
     e = cfg.evaluation
     return RolloutConfig(
         duration=e.duration,
         muscle_substeps=cfg.body.muscle_substeps,
-        muscle_unroll=cfg.body.muscle_unroll,
+        muscle_unroll=muscle_unroll(cfg.body),
         chunk=e.chunk,
         skip_block=skip_block(e.skip_fallen),
         m4_wiring=cfg.controller.m4_wiring,

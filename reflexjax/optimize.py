@@ -733,6 +733,10 @@ class Optimizer:
         rounding differs with the batch shape and the dynamics are chaotic); selecting by the single-world
         evaluation makes the shipped numbers reproducible by the user's own command.
 
+        With ``final_alone = N`` (> 0, fewer than the candidates) every candidate first runs in one batched
+        call with the same ranking key (the screen), and only its best N and the best so far are then run
+        alone; the others' rows hold their screen cost alone (``screened_out``).
+
         A stop request (``stop``) between two candidates raises :class:`Interrupted`.
         """
         o, e = self.cfg.optimizer, self.cfg.evaluation
@@ -754,13 +758,18 @@ class Optimizer:
             fn_all = rollout.make_batch_fn(
                 scenarios=scn_mod.for_config(self.cfg.terrain, e.speed_offsets(), rollout.n_tiles, rollout.n_obstacles)
             )
+        whole = self.full_params  # every candidate as the raw vector the worlds run
+        cands = [(name, np.asarray(whole(jnp.asarray(p, jnp.float32)))) for name, p in cands if p is not None]
+        screen = None
+        if 0 < o.final_alone < len(cands):
+            screen = self._screen(np.stack([raw for _, raw in cands]), fn, fn_all if every else None)
         rows, scored = [], []
-        for name, p in cands:
+        for i, (name, raw) in enumerate(cands):
             if stop is not None and stop.signal is not None:
                 raise Interrupted(stop.signal)
-            if p is None:
+            if screen is not None and i not in screen[1]:
+                rows.append({"candidate": name, "screen_cost": float(screen[0][i]), "screened_out": True})
                 continue
-            raw = np.asarray(self.full_params(jnp.asarray(p, jnp.float32)))
             s = evaluate_raw(rollout, raw, fn)
             c = float(self.cost(jax.tree.map(jnp.asarray, s)))
             ok = bool(s.steady) and abs(float(s.speed) - self.v_tgt) <= o.final_speed_tol
@@ -790,10 +799,27 @@ class Optimizer:
                     }
                 )
                 key = (not ok_all, fit)
+            if screen is not None:
+                row["screen_cost"] = float(screen[0][i])
             rows.append(row)
             scored.append((key, raw, s, name))
         _, raw, s, name = min(scored, key=lambda t: t[0])
         return raw, s, name, rows
+
+    def _screen(self, raws: np.ndarray, fn, fn_all=None) -> tuple[np.ndarray, set[int]]:
+        """The final selection's screen: every candidate ``raws`` (C, ...) in one batched call (``fn``, or
+        ``fn_all`` over the S scenarios), ranked by the key of :meth:`select_final`. Returns the screen costs
+        (C,) and the indices kept for the single-world evaluation: the best ``final_alone`` and 0, the best
+        so far."""
+        o = self.cfg.optimizer
+        s = (fn if fn_all is None else fn_all)(jnp.asarray(raws, jnp.float32))
+        cost = np.asarray(self.cost(s))
+        ok = np.asarray(s.steady) & (np.abs(np.asarray(s.speed) - self.v_tgt) <= o.final_speed_tol)
+        if fn_all is not None:  # (C·S,) individual-major -> per candidate
+            cost = np.asarray(self.fitness(jnp.asarray(cost.reshape(len(raws), self.n_scen))))
+            ok = ok.reshape(len(raws), self.n_scen).all(axis=1)
+        order = np.lexsort((cost, ~ok))  # within tolerance first, then by cost
+        return cost, {0, *order[: o.final_alone].tolist()}
 
     def exact_fixed(self, raw: np.ndarray) -> np.ndarray:
         """Parameters to write, (82,) / (2, 82) / (steps + 2, 82), with the fixed coordinates of a ``free``

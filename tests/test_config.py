@@ -68,3 +68,19 @@ def test_turn_direction_reads_and_rejects_a_bad_side(tmp_path):
     )
     with pytest.raises(UserError, match=r"turn_direction must be 'left' or 'right', got 'up'"):
         load_config(_write(tmp_path / "bad.toml", '[evaluation]\nturn_direction = "up"\n'))
+
+
+def test_muscle_unroll_zero_is_resolved_by_device():
+    """[body] muscle_unroll = 0 (the default): a rolled loop on the CPU, every sub-step in one loop body on a
+    GPU; a number given is kept as it is."""
+    import dataclasses
+
+    import jax
+
+    from reflexjax.config import BodyCfg
+    from reflexjax.evaluate import muscle_unroll
+
+    b = BodyCfg(muscle_substeps=25)
+    assert b.muscle_unroll == 0
+    assert muscle_unroll(b) == (25 if jax.default_backend() == "gpu" else 1)
+    assert muscle_unroll(dataclasses.replace(b, muscle_unroll=5)) == 5

@@ -367,6 +367,38 @@ def test_final_selection_over_all_scenarios(smoke_cfg, smoke_rollout, tmp_path):
     assert float(s.distance) == pytest.approx(best["scenario_distance_m"][0], abs=0.02)
 
 
+def test_final_selection_screen_runs_only_the_best_alone(smoke_cfg, smoke_rollout, tmp_path):
+    """[optimizer] final_alone = 1: the four candidates run in one batch, then only the screen's best and the
+    best so far alone; the kept set is the lowest single-world cost of those, and a screened-out row has no
+    single-world numbers."""
+    from reflexjax.config import override
+
+    cfg = override(smoke_cfg, "optimizer", final_alone=1)
+    opt = Optimizer(cfg, tmp_path, rollout=smoke_rollout[0])
+    x0 = np.asarray(opt.x0)
+    mean = tuple(x0 * np.float32(1.3))
+    top = (tuple(x0 * np.float32(0.7)), tuple(x0 * np.float32(1.1)))
+    host = RunState(0, 0, 4, 0, float("inf"), tuple(x0), 0.0, mean=mean, top_params=top)
+    _, s, chosen, rows = opt.select_final(host)
+    assert [r["candidate"] for r in rows] == ["best_so_far", "mean", "last_generation_0", "last_generation_1"]
+    alone = [r for r in rows if not r.get("screened_out")]
+    out = [r for r in rows if r.get("screened_out")]
+    assert rows[0] in alone and len(out) in (2, 3)  # the best so far always; one more unless it was the best
+    screen_best = min(rows, key=lambda r: r["screen_cost"])
+    assert screen_best in alone
+    for r in out:
+        assert set(r) == {"candidate", "screen_cost", "screened_out"}
+    for r in alone:  # one world alone against the same world in a batch of four (batch shape aside)
+        assert r["cost"] == pytest.approx(r["screen_cost"], abs=0.05)
+    assert chosen == min(alone, key=lambda r: (not r["within_speed_tol"], r["cost"]))["candidate"]
+
+
+def test_final_alone_rejects_negative(tmp_path):
+    cfg = _write(tmp_path, "bad.toml", "[optimizer]\nfinal_alone = -1\n")
+    r = call_cli("optimize", cfg, "--out", str(tmp_path / "o"))
+    assert r.returncode == 2 and "final_alone" in r.stderr and "Traceback" not in r.stderr, r.stderr
+
+
 def test_final_scenarios_rejects_unknown(tmp_path):
     cfg = _write(tmp_path, "bad.toml", "[optimizer]\nfinal_scenarios = 'some'\n")
     r = call_cli("optimize", cfg, "--out", str(tmp_path / "o"))

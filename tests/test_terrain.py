@@ -171,6 +171,7 @@ def test_bad_terrain_configs(terrain, msg):
         ({"evaluation": {"cost": "yaw"}}, r"\[evaluation\] cost"),
         ({"evaluation": {"cost": "heading", "heading_tgt": 270.0}}, "heading_tgt"),
         ({"body": {"muscle_substeps": 5, "muscle_unroll": 6}}, "muscle_unroll"),
+        ({"body": {"muscle_unroll": -1}}, "muscle_unroll"),
     ],
 )
 def test_bad_schedule_configs(data, msg, tmp_path):
