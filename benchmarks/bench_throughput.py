@@ -170,7 +170,7 @@ def bench_generation(
             "contact": getattr(cfg.body, "contact", "mujoco"),  # configs that predate the key: MuJoCo contact
             "devices": cfg.run.devices,
             "muscle_substeps": cfg.body.muscle_substeps,
-            "muscle_unroll": cfg.body.muscle_unroll,
+            "muscle_unroll": getattr(opt.rollout.cfg, "muscle_unroll", 1),  # as the rollout runs it
             "duration_s": duration,
             "timestep": cfg.body.timestep,
             "generation_wall_s": med,

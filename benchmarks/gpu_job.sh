@@ -38,6 +38,9 @@
 #                          the paper ground, one sweep), until the limit, resuming from runs/repertoire or the committed
 #                          experiments/results/repertoire; tar xzf repertoire.tgz -C experiments/results
 #   paper+repertoire       paper without the rough stage, then repertoire
+#   grades                 the grade curriculum's first stage (experiments/repertoire/grades.toml: slopes 4 % up and
+#                          12 % down, 5 cm stairs, from the campaign's 1.2 m/s gait), like repertoire;
+#                          tar xzf grades.tgz -C experiments/results
 #   ttw                    benchmarks/time_to_walk.py: 4 seeds of experiments/studies/time_to_walk_a.toml (paper ground,
 #                          public vector, population 64) then time_to_walk_b.toml, until the limit (resumes from
 #                          runs/time_to_walk on a warm machine); tar xzf time_to_walk.tgz at the repo root
@@ -145,14 +148,17 @@ paper() {  # at most 8 files come back: the stderr of every step goes to paper.e
   echo "rough optimize rc=$?"; grep -v warp $OUT/paper.err | tail -3
   tar czf $OUT/rough_ramp_paper.tgz runs/rough_ramp_paper
 }
-repertoire() {  # resumes from runs/repertoire, else from the committed experiments/results/repertoire
-  [ ! -d runs/repertoire ] && [ -d experiments/results/repertoire ] && mkdir -p runs && cp -r experiments/results/repertoire runs/
-  resume=""; [ -d runs/repertoire ] && resume="--resume"
-  timeout -s TERM -k 40 $((limit - SECONDS)) python -m reflexjax.cli sweep experiments/repertoire/repertoire.toml \
-    --out runs/repertoire --no-finish --time-limit $((limit - SECONDS - 60)) $resume > $OUT/repertoire.json 2> $OUT/repertoire.err
-  echo "repertoire sweep rc=$?"; grep -v warp $OUT/repertoire.err | tail -3
-  tar czf $OUT/repertoire.tgz -C runs repertoire  # extract with: tar xzf repertoire.tgz -C experiments/results
+campaign() {  # campaign NAME: experiments/repertoire/NAME.toml, resuming from runs/NAME, else the committed
+  # experiments/results/NAME; tar xzf NAME.tgz -C experiments/results
+  n=$1
+  [ ! -d runs/$n ] && [ -d experiments/results/$n ] && mkdir -p runs && cp -r experiments/results/$n runs/
+  resume=""; [ -d runs/$n ] && resume="--resume"
+  timeout -s TERM -k 40 $((limit - SECONDS)) python -m reflexjax.cli sweep experiments/repertoire/$n.toml \
+    --out runs/$n --no-finish --time-limit $((limit - SECONDS - 60)) $resume > $OUT/$n.json 2> $OUT/$n.err
+  echo "$n sweep rc=$?"; grep -v warp $OUT/$n.err | tail -3
+  tar czf $OUT/$n.tgz -C runs $n
 }
+repertoire() { campaign repertoire; }
 ttw() {
   python benchmarks/time_to_walk.py experiments/studies/time_to_walk_a.toml --stage-b experiments/studies/time_to_walk_b.toml \
     --out runs/time_to_walk --population 64 --time-limit $((limit - 60)) > $OUT/ttw.md 2> $OUT/ttw.err
@@ -173,6 +179,7 @@ case $job in
   paper) paper ;;
   paper+repertoire) NO_ROUGH=1 paper; repertoire ;;
   repertoire) repertoire ;;
+  grades) campaign grades ;;
   ttw) ttw ;;
   split+rough) split; limit=$((limit - SECONDS)); rough ;;
 esac
