@@ -3,9 +3,10 @@
 #                          came along); all = every steady behaviour in one sweep (576 worlds per generation)
 #   all+bench              all, then bench
 #   (ONLY=run1,run2 restricts the sweep to those runs, e.g. while others advance on the CPU)
-#   unroll                 profile_step.py on the paper ground (muscles, mjx.forward, ground, full step at batches 16 and
-#                          256): the 25 muscle sub-steps rolled, unrolled, unrolled with [body] jacobian = "sparse";
-#                          then a generation of shipped/walk_1p2_paper.toml (64 × 2 × 20 s) rolled and unrolled
+#   unroll                 profile_step.py on the paper ground at batch 16 (PROFILE_BATCHES; muscles, mjx.forward,
+#                          ground, full step, at most PROFILE_LIMIT = 180 s each): the 25 muscle sub-steps rolled,
+#                          unrolled, unrolled with [body] jacobian = "sparse"; with GEN_POPS=64 then a generation of
+#                          shipped/walk_1p2_paper.toml (64 × 2 × 20 s) rolled and unrolled
 #   bench                  benchmarks/bench_sweep.py: 4 runs as one sweep vs one after another, same GPU
 #   split                  issue 5's split study: stage A (sweep_split.toml, populations 16/64/256 from the
 #                          starting vector, each stops at its first target generation), then stage B
@@ -61,13 +62,15 @@ bench() {
   python benchmarks/bench_sweep.py experiments/behaviours/sweep_flat.toml --runs walk_0p8,walk_1p8,slope_up_8,slope_down_24 \
     --population 16 --duration 10 --generations 3 --out $OUT/sweep_bench.json 2> $OUT/bench.err | tail -5
 }
-unroll() {  # the paper ground's step: muscle loop rolled / unrolled, MJX's sparse mass matrix; a generation each way
+unroll() {  # the paper ground's step by phase at batch 16: muscle loop rolled / unrolled, MJX's sparse mass matrix
   for v in "1 dense" "25 dense" "25 sparse"; do set -- $v
-    timeout ${PROFILE_LIMIT:-100} python benchmarks/profile_step.py --batches 16,256 --only "muscles,mjx.forward,paper,full" \
-      --unroll $1 --jacobian $2 --out $OUT/profile_u$1_$2.json 2>&1 > $OUT/profile_u$1_$2.md | grep '^#'
+    timeout ${PROFILE_LIMIT:-180} python benchmarks/profile_step.py --batches ${PROFILE_BATCHES:-16} \
+      --only "muscles,mjx.forward,paper,full" --unroll $1 --jacobian $2 --out $OUT/profile_u$1_$2.json \
+      2>&1 > $OUT/profile_u$1_$2.md | grep '^#'
   done
-  timeout ${GEN_LIMIT:-240} python benchmarks/bench_throughput.py --no-steps --no-c --pops 64 --gen-unroll 1,25 \
-    --gen-config experiments/shipped/walk_1p2_paper.toml --repeats 2 --out $OUT/generation.json 2>> $OUT/unroll.err | grep '^{'
+  [ -n "$GEN_POPS" ] && timeout ${GEN_LIMIT:-240} python benchmarks/bench_throughput.py --no-steps --no-c \
+    --pops $GEN_POPS --gen-unroll 1,25 --gen-config experiments/shipped/walk_1p2_paper.toml --repeats 2 \
+    --out $OUT/generation.json 2>> $OUT/unroll.err | grep '^{'
 }
 split() {  # stage A gets A_LIMIT s (default 2/3 of the limit); 60 s stay for stage B's final selection
   t0=$SECONDS
