@@ -758,17 +758,17 @@ class Optimizer:
             fn_all = rollout.make_batch_fn(
                 scenarios=scn_mod.for_config(self.cfg.terrain, e.speed_offsets(), rollout.n_tiles, rollout.n_obstacles)
             )
-        whole = self.full_params  # every candidate as the raw vector the worlds run
-        cands = [(name, np.asarray(whole(jnp.asarray(p, jnp.float32)))) for name, p in cands if p is not None]
-        screen = None
+        cands = [(n, np.asarray(self.full_params(jnp.asarray(p, jnp.float32)))) for n, p in cands if p is not None]
+        screen, keep = None, range(len(cands))
         if 0 < o.final_alone < len(cands):
-            screen = self._screen(np.stack([raw for _, raw in cands]), fn, fn_all if every else None)
+            screen, order = self._screen(np.stack([raw for _, raw in cands]), fn, fn_all if every else None)
+            keep = {*order[: o.final_alone].tolist(), *(i for i, (n, _) in enumerate(cands) if n == "best_so_far")}
         rows, scored = [], []
         for i, (name, raw) in enumerate(cands):
             if stop is not None and stop.signal is not None:
                 raise Interrupted(stop.signal)
-            if screen is not None and i not in screen[1]:
-                rows.append({"candidate": name, "screen_cost": float(screen[0][i]), "screened_out": True})
+            if i not in keep:
+                rows.append({"candidate": name, "screen_cost": float(screen[i]), "screened_out": True})
                 continue
             s = evaluate_raw(rollout, raw, fn)
             c = float(self.cost(jax.tree.map(jnp.asarray, s)))
@@ -800,17 +800,16 @@ class Optimizer:
                 )
                 key = (not ok_all, fit)
             if screen is not None:
-                row["screen_cost"] = float(screen[0][i])
+                row["screen_cost"] = float(screen[i])
             rows.append(row)
             scored.append((key, raw, s, name))
         _, raw, s, name = min(scored, key=lambda t: t[0])
         return raw, s, name, rows
 
-    def _screen(self, raws: np.ndarray, fn, fn_all=None) -> tuple[np.ndarray, set[int]]:
+    def _screen(self, raws: np.ndarray, fn, fn_all=None) -> tuple[np.ndarray, np.ndarray]:
         """The final selection's screen: every candidate ``raws`` (C, ...) in one batched call (``fn``, or
         ``fn_all`` over the S scenarios), ranked by the key of :meth:`select_final`. Returns the screen costs
-        (C,) and the indices kept for the single-world evaluation: the best ``final_alone`` and 0, the best
-        so far."""
+        (C,) and the candidates' indices from best to worst."""
         o = self.cfg.optimizer
         s = (fn if fn_all is None else fn_all)(jnp.asarray(raws, jnp.float32))
         cost = np.asarray(self.cost(s))
@@ -818,8 +817,7 @@ class Optimizer:
         if fn_all is not None:  # (C·S,) individual-major -> per candidate
             cost = np.asarray(self.fitness(jnp.asarray(cost.reshape(len(raws), self.n_scen))))
             ok = ok.reshape(len(raws), self.n_scen).all(axis=1)
-        order = np.lexsort((cost, ~ok))  # within tolerance first, then by cost
-        return cost, {0, *order[: o.final_alone].tolist()}
+        return cost, np.lexsort((cost, ~ok))  # within tolerance first, then by cost
 
     def exact_fixed(self, raw: np.ndarray) -> np.ndarray:
         """Parameters to write, (82,) / (2, 82) / (steps + 2, 82), with the fixed coordinates of a ``free``

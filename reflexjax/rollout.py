@@ -268,6 +268,7 @@ class Rollout:
         self.terrain = terrain or tr.TerrainCfg()
         self.paper = body.contact == "paper"  # the ground is reflexjax.ground's forces on a height function
         self.has_tiles = len(body.tile_ids) > 0
+        self._batch_fns: dict[tuple[float, ...], Callable[[jax.Array], Summary]] = {}  # make_batch_fn's, by offsets
         self.point_contact = self.has_tiles and body.tile_ids.shape[1] == 4  # terrain contact = "point"
         self.n_obstacles = len(body.obstacle_ids)
         if self.terrain.uses_tiles and not (self.has_tiles or self.paper):
@@ -813,9 +814,15 @@ class Rollout:
         """``raw (B, 82|2×82) -> Summary (B·S,)``: one jitted call for a whole population.
 
         Each parameter set is evaluated in S scenarios (``scenarios`` (S,), else this rollout's terrain at
-        the initial-speed offsets); worlds are ordered individual-major (b·S + s).
+        the initial-speed offsets); worlds are ordered individual-major (b·S + s). Without ``scenarios`` the
+        function is made once per offsets and kept, so its compiles are shared by every caller.
         """
-        scns = self.default_scenarios(speed_offsets) if scenarios is None else scenarios
+        if scenarios is None:
+            key = tuple(float(v) for v in speed_offsets)
+            if key not in self._batch_fns:
+                self._batch_fns[key] = self.make_batch_fn(speed_offsets, self.default_scenarios(speed_offsets))
+            return self._batch_fns[key]
+        scns = scenarios
         n_scen = int(jax.tree.leaves(scns)[0].shape[0])
         world = self.make_world_fn()
 

@@ -2,12 +2,15 @@
 
 from __future__ import annotations
 
+import dataclasses
 from pathlib import Path
 
+import jax
 import pytest
 from conftest import call_cli
 
-from reflexjax.config import load_config
+from reflexjax.config import BodyCfg, load_config
+from reflexjax.evaluate import muscle_unroll
 
 
 def _write(path: Path, text: str) -> Path:
@@ -73,13 +76,6 @@ def test_turn_direction_reads_and_rejects_a_bad_side(tmp_path):
 def test_muscle_unroll_zero_is_resolved_by_device():
     """[body] muscle_unroll = 0 (the default): a rolled loop on the CPU, every sub-step in one loop body on a
     GPU; a number given is kept as it is."""
-    import dataclasses
-
-    import jax
-
-    from reflexjax.config import BodyCfg
-    from reflexjax.evaluate import muscle_unroll
-
     b = BodyCfg(muscle_substeps=25)
     assert b.muscle_unroll == 0
     assert muscle_unroll(b) == (25 if jax.default_backend() == "gpu" else 1)
