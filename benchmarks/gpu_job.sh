@@ -43,8 +43,9 @@
 #                          12 % down, 5 cm stairs, from the campaign's 1.2 m/s gait), like repertoire;
 #                          tar xzf grades.tgz -C experiments/results
 #   ttw                    benchmarks/time_to_walk.py: 4 seeds of experiments/studies/time_to_walk_a.toml (paper ground,
-#                          public vector, population 64) then time_to_walk_b.toml, until the limit (resumes from
-#                          runs/time_to_walk on a warm machine); tar xzf time_to_walk.tgz at the repo root
+#                          public vector, population 64) then time_to_walk_b.toml, SIGTERM at the limit (resumes from
+#                          runs/time_to_walk on a warm machine, else from the committed experiments/results/time_to_walk);
+#                          tar xzf time_to_walk.tgz -C experiments/results
 # Results are tarred into $OUT (the device returns files at most two folders deep).
 source benchmarks/gpu_setup.sh || exit 1
 # (not --xla_gpu_deterministic_ops: its cost on MJX scatters was not measured; GPU resume is then not bitwise)
@@ -162,11 +163,13 @@ campaign() {  # campaign NAME: experiments/repertoire/NAME.toml, resuming from r
   tar czf $OUT/$n.tgz -C runs $n
 }
 repertoire() { campaign repertoire; }
-ttw() {
-  python benchmarks/time_to_walk.py experiments/studies/time_to_walk_a.toml --stage-b experiments/studies/time_to_walk_b.toml \
-    --out runs/time_to_walk --population 64 --time-limit $((limit - 60)) > $OUT/ttw.md 2> $OUT/ttw.err
+ttw() {  # a final selection past the limit is stopped by SIGTERM (checkpointed) and made by the next call
+  [ ! -d runs/time_to_walk ] && [ -d experiments/results/time_to_walk ] && mkdir -p runs && cp -r experiments/results/time_to_walk runs/
+  timeout -s TERM -k 60 $limit python benchmarks/time_to_walk.py experiments/studies/time_to_walk_a.toml \
+    --stage-b experiments/studies/time_to_walk_b.toml --out runs/time_to_walk --population 64 --time-limit $((limit - 60)) \
+    > $OUT/ttw.md 2> $OUT/ttw.err
   cat $OUT/ttw.md; grep -v warp $OUT/ttw.err | tail -3
-  tar czf $OUT/time_to_walk.tgz runs/time_to_walk
+  tar czf $OUT/time_to_walk.tgz -C runs time_to_walk
 }
 case $job in
   flat|terrain|all|ramp|m6) sweep $job ;;

@@ -24,6 +24,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import signal
 import statistics
 import subprocess
 import sys
@@ -59,8 +60,15 @@ def run_sweep(configs: dict[int, Path], population: int, out: Path, time_limit: 
     cmd = [sys.executable, "-m", "reflexjax.cli", "sweep", str(sw), "--out", str(out)]
     cmd += ["--resume"] * resume + (["--time-limit", str(time_limit)] if time_limit else [])
     t0 = time.perf_counter()
-    r = subprocess.run(cmd, cwd=ROOT, stdout=subprocess.DEVNULL)
-    return r.returncode, time.perf_counter() - t0
+    child = subprocess.Popen(cmd, cwd=ROOT, stdout=subprocess.DEVNULL)
+    # SIGTERM / SIGINT reach the sweep, which checkpoints and defers its pending final selections to --resume
+    forward = {sig: signal.signal(sig, lambda n, _f: child.send_signal(n)) for sig in (signal.SIGTERM, signal.SIGINT)}
+    try:
+        rc = child.wait()
+    finally:
+        for sig, old in forward.items():
+            signal.signal(sig, old)
+    return rc, time.perf_counter() - t0
 
 
 def stage(run: Path) -> dict:
@@ -74,6 +82,8 @@ def stage(run: Path) -> dict:
         "target_generation": summary.get("target_generation"),
         "target_wall_s": summary.get("target_wall_s"),
         "device": log[-1].get("device") if log else None,
+        "final_selection_s": summary.get("final_selection_s"),
+        "final_selection_device": summary.get("final_selection_device"),
         "done": done,
     }
 
@@ -107,6 +117,11 @@ def main() -> int:
     ap.add_argument("--population", type=int, default=64)
     ap.add_argument("--stage-b", help="a second config, started from every seed's stage-A gait")
     ap.add_argument("--time-limit", type=float, help="stop (checkpointed) after this many seconds in all")
+    ap.add_argument(
+        "--report",
+        action="store_true",
+        help="run no sweep: confirm and tabulate the runs already in OUT (e.g. made on a GPU, finished elsewhere)",
+    )
     a = ap.parse_args()
 
     from reflexjax.config import load_config
@@ -116,8 +131,9 @@ def main() -> int:
     out = Path(a.out).resolve()
     seeds = [int(s) for s in a.seeds.split(",")]
     t_end = time.perf_counter() + a.time_limit if a.time_limit else None
-    rc, sweep_s = run_sweep({s: config for s in seeds}, a.population, out / "a", a.time_limit)
-    if rc != 0:
+    rc, sweep_s = (0, 0.0) if a.report else run_sweep({s: config for s in seeds}, a.population, out / "a", a.time_limit)
+    stopped = rc == 130  # SIGTERM / SIGINT: checkpointed; report what is there, resume with the same --out
+    if rc not in (0, 130):
         print(f"time_to_walk: the stage-A sweep exited with {rc}", file=sys.stderr)
         return rc
     stages = {s: [stage(out / "a" / f"seed{s}")] for s in seeds}
@@ -130,10 +146,13 @@ def main() -> int:
             if stages[s][0]["done"]
         }
         left = None if t_end is None else t_end - time.perf_counter()
-        if ready and (left is None or left > 60):
+        if a.report:
+            ready = {s: c for s, c in ready.items() if (out / "b" / f"seed{s}" / "log.jsonl").exists()}
+        elif ready and not stopped and (left is None or left > 60):
             rc, tb = run_sweep(ready, a.population, out / "b", left)
             sweep_s += tb
-            if rc != 0:
+            stopped = rc == 130
+            if rc not in (0, 130):
                 print(f"time_to_walk: the stage-B sweep exited with {rc}", file=sys.stderr)
                 return rc
         for s in seeds:
@@ -153,7 +172,8 @@ def main() -> int:
             "target_wall_s": sum(x["target_wall_s"] for x in st) if done else None,
             "device": st[-1].get("device") or st[0].get("device"),
         }
-        row.update(confirm(final[s] / "best_params.json", cfg.evaluation.v_tgt, tol) if done else {"confirmed": False})
+        check = done and not stopped
+        row.update(confirm(final[s] / "best_params.json", cfg.evaluation.v_tgt, tol) if check else {"confirmed": False})
         rows.append(row)
     done = [r["target_wall_s"] for r in rows if r["confirmed"]]
     doc = {
@@ -164,22 +184,30 @@ def main() -> int:
         "confirmed": len(done),
     }
     (out / "time_to_walk.json").write_text(json.dumps(doc, indent=1) + "\n")
+    import jax
+
+    where = jax.devices()[0].device_kind if jax.default_backend() == "gpu" else jax.default_backend()
     print(f"{doc['config']}, population {a.population}, seeds {a.seeds}; sweep call {sweep_s:.0f} s\n")
     print(
-        "| seed | generations to target (all stages) | population | wall to target (s) "
-        "| evaluate: steady, m/s, CoT | device |"
+        "| seed | generations to target (per stage) | population | generation wall to target (s) "
+        f"| final selections (s, device) | `evaluate` on {where}: steady, m/s, CoT | optimised on |"
     )
-    print("|---:|---:|---:|---:|---|---|")
+    print("|---:|---:|---:|---:|---|---|---|")
     for r in rows:
-        tg = r["target_generation"] if r["target_generation"] is not None else f"not yet ({r['generations']} run)"
+        st = r["stages"]
+        per = " + ".join(str(x.get("target_generation") or f"— ({x['generations']} run)") for x in st)
+        tg = f"{r['target_generation']} ({per})" if r["target_generation"] is not None else f"not yet: {per}"
         wall = f"{r['target_wall_s']:.0f}" if r["target_wall_s"] is not None else "—"
+        sel = " + ".join(f"{x['final_selection_s']:.0f}" if x.get("final_selection_s") is not None else "—" for x in st)
+        sel_dev = sorted({x["final_selection_device"] for x in st if x.get("final_selection_device")})
         ev = (
             f"{'confirmed' if r['confirmed'] else 'NOT confirmed'}: {r['steady']}, {r['speed_mps']:.3f}, "
             f"{r['cost_of_transport']:.2f}"
             if "speed_mps" in r
             else r.get("error", "—")
         )
-        print(f"| {r['seed']} | {tg} | {r['population']} | {wall} | {ev} | {r['device']} |")
+        sel = f"{sel} ({', '.join(sel_dev) or '—'})"
+        print(f"| {r['seed']} | {tg} | {r['population']} | {wall} | {sel} | {ev} | {r['device']} |")
     med = doc["median_wall_s"]
     print(
         f"\nmedian wall time to a confirmed gait: {f'{med:.0f} s' if med is not None else 'not every seed there yet'}"

@@ -844,7 +844,9 @@ class Optimizer:
     def finish(self, run: RunState, state=None, stop: StopRequest | None = None) -> dict[str, Any]:
         """The final selection; writes best_params.json and summary.json (atomically, in that order)."""
         e = self.cfg.evaluation
+        t0 = time.perf_counter()
         best, s, chosen, rows = self.select_final(run, state, stop)
+        selection_s = time.perf_counter() - t0
         best = self.exact_fixed(best)
         changes = {"objective_changes": run.objective_changes, "config_changes": run.config_changes}
         meta = {
@@ -872,6 +874,7 @@ class Optimizer:
             "wall_time_s": run.wall_s,
             "optimisation_devices": list(run.devices or ()),
             "final_selection_device": device_name(),
+            "final_selection_s": selection_s,
             "final_selection_versions": meta["versions"],
             "config": self.cfg.source,
             "stop_reason": self.stop_reason(run, run.generation),  # after done(): "generations" if no rule

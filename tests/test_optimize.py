@@ -101,6 +101,7 @@ def test_smoke_outputs(smoke_runs):
     ):
         assert key in summ
     assert summ["generations"] == 2 and summ["metabolic_model"] == "umberger2003"
+    assert 0.0 < summ["final_selection_s"] < 600.0
     # the software the result was made with: a chaotic gait's outcome moves with another jax build's rounding
     meta = json.loads((a / "best_params.json").read_text())["meta"]
     assert meta["versions"] == summ["final_selection_versions"]
