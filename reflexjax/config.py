@@ -135,6 +135,8 @@ class OptCfg:
     final_samples: int = 0  # populations drawn from the final distribution for the final selection
     final_alone: int = 0  # 0: every candidate re-evaluated alone; N: all in one batch first, then the best N
     # of that screen (and the best so far) alone
+    final_workers: int = 0  # threads running the single-world evaluations side by side; 0: one per CPU core on
+    # the CPU (at most 8), one on a GPU
     final_speed_tol: float = 0.05  # m/s: final selection prefers steady sets this close to v_tgt
     final_scenarios: str = "first"  # final selection ranks by scenario 0 alone ("first") or by the run's
     # fitness over all S scenarios ("all": rough ground, where one seed lets a slow non-faller win)
@@ -475,6 +477,8 @@ def validate(cfg: Config, base_dir: Path | None = None) -> None:
         bad("optimizer", "final_samples", f"must be in [0, 100], got {o.final_samples}")
     if not 0 <= o.final_alone <= 1000:
         bad("optimizer", "final_alone", f"must be in [0, 1000] (0: every candidate alone), got {o.final_alone}")
+    if not 0 <= o.final_workers <= 64:
+        bad("optimizer", "final_workers", f"must be in [0, 64] (0: one per CPU core), got {o.final_workers}")
     if not 0 <= o.target_speed_tol <= o.final_speed_tol:
         bad(
             "optimizer",

@@ -21,6 +21,7 @@ import sys
 import threading
 import time
 import weakref
+from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 from typing import Any
 
@@ -35,7 +36,7 @@ from reflexjax import params as prm
 from reflexjax import runfolder as rf
 from reflexjax import scenario as scn_mod
 from reflexjax.checkpoint import CKPT_DIR, DamagedCheckpoint, RunState
-from reflexjax.config import Config, init_params_path, schedule_paths
+from reflexjax.config import Config, OptCfg, init_params_path, schedule_paths
 from reflexjax.cost import C0, cost_for
 from reflexjax.errors import UserError
 from reflexjax.evaluate import (
@@ -737,7 +738,10 @@ class Optimizer:
         call with the same ranking key (the screen), and only its best N and the best so far are then run
         alone; the others' rows hold their screen cost alone (``screened_out``).
 
-        A stop request (``stop``) between two candidates raises :class:`Interrupted`.
+        The single-world evaluations run on :func:`final_workers` threads side by side (after the best so far,
+        whose call compiles); each is the same call whichever thread makes it, so the rows and the choice do
+        not depend on the thread count. A stop request (``stop``) between two candidates raises
+        :class:`Interrupted`.
         """
         o, e = self.cfg.optimizer, self.cfg.evaluation
         rollout = self.final_rollout()
@@ -763,13 +767,14 @@ class Optimizer:
         if 0 < o.final_alone < len(cands):
             screen, order = self._screen(np.stack([raw for _, raw in cands]), fn, fn_all if every else None)
             keep = {*order[: o.final_alone].tolist(), *(i for i, (n, _) in enumerate(cands) if n == "best_so_far")}
-        rows, scored = [], []
-        for i, (name, raw) in enumerate(cands):
+
+        def one(item: tuple[int, tuple[str, np.ndarray]]) -> tuple[dict[str, Any], tuple | None]:
+            """Candidate ``item``'s row and ranking entry (None when screened out or stopped)."""
+            i, (name, raw) = item
             if stop is not None and stop.signal is not None:
-                raise Interrupted(stop.signal)
+                return {}, None
             if i not in keep:
-                rows.append({"candidate": name, "screen_cost": float(screen[i]), "screened_out": True})
-                continue
+                return {"candidate": name, "screen_cost": float(screen[i]), "screened_out": True}, None
             s = evaluate_raw(rollout, raw, fn)
             c = float(self.cost(jax.tree.map(jnp.asarray, s)))
             ok = bool(s.steady) and abs(float(s.speed) - self.v_tgt) <= o.final_speed_tol
@@ -801,8 +806,22 @@ class Optimizer:
                 key = (not ok_all, fit)
             if screen is not None:
                 row["screen_cost"] = float(screen[i])
-            rows.append(row)
-            scored.append((key, raw, s, name))
+            return row, (key, raw, s, name)
+
+        # the best so far first, alone (its call compiles), then the rest side by side: each world is the same
+        # single-world call whichever thread runs it, so the rows do not depend on the worker count
+        items = list(enumerate(cands))
+        done = [one(items[0])]
+        workers = final_workers(o)
+        if workers > 1 and len(items) > 2:
+            with ThreadPoolExecutor(workers) as pool:
+                done += list(pool.map(one, items[1:]))
+        else:
+            done += [one(it) for it in items[1:]]
+        if stop is not None and stop.signal is not None:
+            raise Interrupted(stop.signal)
+        rows = [row for row, _ in done]
+        scored = [entry for _, entry in done if entry is not None]
         _, raw, s, name = min(scored, key=lambda t: t[0])
         return raw, s, name, rows
 
@@ -896,6 +915,15 @@ class Optimizer:
 # sections and keys of the config that do not change what a cost value means (resume may change them)
 _NOT_OBJECTIVE = {"run", "optimizer"}
 _NOT_OBJECTIVE_KEYS = {("controller", "init_params"), ("body", "muscle_unroll")}
+
+
+def final_workers(o: OptCfg) -> int:
+    """Threads for the final selection's single-world evaluations: ``[optimizer] final_workers``, or with 0 one
+    per CPU core on the CPU (at most 8; a batch-1 rollout keeps about one core busy, docs/performance.md) and
+    one on a GPU, where side-by-side calls are not measured."""
+    if o.final_workers:
+        return o.final_workers
+    return min(os.cpu_count() or 1, 8) if jax.default_backend() == "cpu" else 1
 
 
 class Interrupted(Exception):

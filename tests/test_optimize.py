@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import os
 
 import jax
 import mujoco
@@ -392,6 +393,35 @@ def test_final_selection_screen_runs_only_the_best_alone(smoke_cfg, smoke_rollou
     for r in alone:  # one world alone against the same world in a batch of four (batch shape aside)
         assert r["cost"] == pytest.approx(r["screen_cost"], abs=0.05)
     assert chosen == min(alone, key=lambda r: (not r["within_speed_tol"], r["cost"]))["candidate"]
+
+
+def test_final_selection_threads_change_nothing(smoke_cfg, smoke_rollout, tmp_path):
+    """[optimizer] final_workers: four candidates on one thread and on three side by side give the same rows, in
+    candidate order, and the same choice; auto (0) is one per core on the CPU."""
+    from reflexjax.config import override
+    from reflexjax.optimize import final_workers
+
+    x0 = np.asarray(Optimizer(smoke_cfg, tmp_path / "a", rollout=smoke_rollout[0]).x0)
+    mean = tuple(x0 * np.float32(1.3))
+    top = (tuple(x0 * np.float32(0.7)), tuple(x0 * np.float32(1.1)))
+    host = RunState(0, 0, 4, 0, float("inf"), tuple(x0), 0.0, mean=mean, top_params=top)
+    picks = {}
+    for w in (1, 3):
+        opt = Optimizer(override(smoke_cfg, "optimizer", final_workers=w), tmp_path / f"w{w}", rollout=smoke_rollout[0])
+        assert final_workers(opt.cfg.optimizer) == w
+        raw, _, chosen, rows = opt.select_final(host)
+        picks[w] = (raw, chosen, rows)
+    assert [r["candidate"] for r in picks[3][2]] == ["best_so_far", "mean", "last_generation_0", "last_generation_1"]
+    assert picks[1][2] == picks[3][2] and picks[1][1] == picks[3][1]
+    np.testing.assert_array_equal(picks[1][0], picks[3][0])
+    assert len({r["cost"] for r in picks[3][2]}) == 4  # four different worlds, not one repeated
+    assert final_workers(smoke_cfg.optimizer) == min(os.cpu_count() or 1, 8)  # this suite runs on the CPU
+
+
+def test_final_workers_rejects_negative(tmp_path):
+    cfg = _write(tmp_path, "bad.toml", "[optimizer]\nfinal_workers = -1\n")
+    r = call_cli("optimize", cfg, "--out", str(tmp_path / "o"))
+    assert r.returncode == 2 and "final_workers" in r.stderr and "Traceback" not in r.stderr, r.stderr
 
 
 def test_final_alone_rejects_negative(tmp_path):
