@@ -25,7 +25,7 @@ from reflexjax.errors import UserError
 
 SMOKE = ROOT / "experiments" / "smoke" / "smoke.toml"
 #: log and summary fields that hold wall-clock times (they differ between runs by nature)
-TIMING = {"wall_s", "steps_per_s", "wall_time_s"}
+TIMING = {"wall_s", "steps_per_s", "wall_time_s", "final_selection_s"}
 
 
 def _one_line_exit_2(r, *needles: str) -> str:

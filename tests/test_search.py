@@ -19,7 +19,7 @@ from reflexjax.optimize import Optimizer, initial_raw
 
 EXP = ROOT / "experiments" / "smoke"
 FREE = ("l_clr", "alpha0_s")  # clearance and target-angle offset: what the paper re-tuned for most behaviours
-TIMING = {"wall_s", "steps_per_s", "wall_time_s"}
+TIMING = {"wall_s", "steps_per_s", "wall_time_s", "final_selection_s"}
 
 
 def _log(out) -> list[dict]:
