@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import platform
 import statistics
 import sys
@@ -117,11 +118,13 @@ def bench_generation(
     config: str = "",
     devices: int = 1,
     unrolls: tuple[int, ...] = (0,),
+    step_unrolls: tuple[int, ...] = (1,),
 ) -> list[dict]:
     """One generation's wall time per population: the default config at ``timestep``/``substeps``, or ``config``
     (its body, scenarios and starting vector as they are) with only the population and duration replaced, and
     the muscle sub-steps unrolled per loop iteration (``[body] muscle_unroll``) for each of ``unrolls`` (0: the
-    config's)."""
+    config's) and the control steps per time-loop iteration (``[body] step_unroll``) for each of
+    ``step_unrolls``."""
     import dataclasses
 
     import jax
@@ -130,13 +133,13 @@ def bench_generation(
     from reflexjax.optimize import Optimizer
 
     rows = []
-    for pop, unroll in ((p, u) for p in pops for u in unrolls):
+    for pop, unroll, su in ((p, u, k) for p in pops for u in unrolls for k in step_unrolls):
         if config:
             cfg = load_config(config)
             cfg = dataclasses.replace(
                 cfg,
                 run=dataclasses.replace(cfg.run, devices=devices),
-                body=dataclasses.replace(cfg.body, muscle_unroll=unroll or cfg.body.muscle_unroll),
+                body=dataclasses.replace(cfg.body, muscle_unroll=unroll or cfg.body.muscle_unroll, step_unroll=su),
                 evaluation=dataclasses.replace(cfg.evaluation, duration=duration, chunk=duration),
                 optimizer=dataclasses.replace(cfg.optimizer, population=pop, generations=1),
             )
@@ -144,7 +147,7 @@ def bench_generation(
             cfg = Config()
             cfg = dataclasses.replace(
                 cfg,
-                body=dataclasses.replace(cfg.body, timestep=timestep, muscle_substeps=substeps),
+                body=dataclasses.replace(cfg.body, timestep=timestep, muscle_substeps=substeps, step_unroll=su),
                 evaluation=dataclasses.replace(cfg.evaluation, duration=duration, chunk=duration),
                 optimizer=OptCfg(population=pop, generations=1),
             )
@@ -171,6 +174,8 @@ def bench_generation(
             "devices": cfg.run.devices,
             "muscle_substeps": cfg.body.muscle_substeps,
             "muscle_unroll": getattr(opt.rollout.cfg, "muscle_unroll", 1),  # as the rollout runs it
+            "step_unroll": getattr(opt.rollout.cfg, "step_unroll", 1),
+            "xla_flags": os.environ.get("XLA_FLAGS", ""),
             "duration_s": duration,
             "timestep": cfg.body.timestep,
             "generation_wall_s": med,
@@ -196,6 +201,7 @@ def main() -> None:
     ap.add_argument("--gen-config", default="", help="time generations of this config (population from --pops)")
     ap.add_argument("--gen-devices", type=int, default=1, help="with --gen-config: shard the worlds over N devices")
     ap.add_argument("--gen-unroll", default="0", help="with --gen-config: muscle_unroll values (0: the config's)")
+    ap.add_argument("--gen-step-unroll", default="1", help="with --gen-config: step_unroll values")
     ap.add_argument("--no-steps", action="store_true", help="skip the step table")
     ap.add_argument("--no-c", action="store_true")
     a = ap.parse_args()
@@ -226,6 +232,7 @@ def main() -> None:
             a.gen_config,
             a.gen_devices,
             tuple(int(u) for u in a.gen_unroll.split(",")),
+            tuple(int(u) for u in a.gen_step_unroll.split(",")),
         )
     Path(a.out).parent.mkdir(parents=True, exist_ok=True)
     Path(a.out).write_text(json.dumps(res, indent=2))

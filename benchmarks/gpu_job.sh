@@ -7,6 +7,11 @@
 #                          ground, full step, at most PROFILE_LIMIT = 180 s each): the 25 muscle sub-steps rolled,
 #                          unrolled, unrolled with [body] jacobian = "sparse"; with GEN_POPS=64 then a generation of
 #                          shipped/walk_1p2_paper.toml (64 × 2 × 20 s) rolled and unrolled
+#   gen                    final_cpu, then bench_throughput.py: one generation of shipped/walk_1p2_paper.toml (64 × 2 × 20 s, muscle
+#                          loop unrolled) per [body] step_unroll in STEP_UNROLLS (default 1 2 4, at most GEN_LIMIT s
+#                          each), then step_unroll 1 with XLA command buffers over loops (CB_FLAGS); final_cpu first
+#   final_cpu              time_to_walk seed 3's stage-B final selection made again from its committed checkpoint
+#                          ([optimizer] final_device = "cpu": the host's cores), its summary.json into $OUT
 #   bench                  benchmarks/bench_sweep.py: 4 runs as one sweep vs one after another, same GPU
 #   split                  issue 5's split study: stage A (sweep_split.toml, populations 16/64/256 from the
 #                          starting vector, each stops at its first target generation), then stage B
@@ -171,6 +176,24 @@ ttw() {  # a final selection past the limit is stopped by SIGTERM (checkpointed)
   cat $OUT/ttw.md; grep -v warp $OUT/ttw.err | tail -3
   tar czf $OUT/time_to_walk.tgz -C runs time_to_walk
 }
+gen() {  # final_cpu, then one generation of shipped/walk_1p2_paper.toml (64 × 2 × 20 s, muscle loop unrolled) per
+  # time-loop unroll (STEP_UNROLLS), then with XLA command buffers over loops (CB_FLAGS)
+  final_cpu
+  g="--no-steps --no-c --pops 64 --gen-unroll 25 --gen-config experiments/shipped/walk_1p2_paper.toml --repeats 2"
+  for su in ${STEP_UNROLLS:-1 2 4}; do
+    timeout ${GEN_LIMIT:-200} python benchmarks/bench_throughput.py $g --gen-step-unroll $su --out $OUT/generation_su$su.json \
+      2>> $OUT/gen.err | grep '^{'
+  done
+  XLA_FLAGS="${CB_FLAGS:---xla_gpu_enable_command_buffer=FUSION,CUBLAS,CUBLASLT,CUSTOM_CALL,WHILE,CONDITIONAL --xla_gpu_graph_min_graph_size=1}" \
+    timeout $((limit - SECONDS)) python benchmarks/bench_throughput.py $g --out $OUT/generation_cb.json 2>> $OUT/gen.err | grep '^{'
+}
+final_cpu() {  # time_to_walk seed 3's stage-B final selection made again ([optimizer] final_device = "cpu")
+  d=runs/ttw_sel; rm -rf $d; mkdir -p runs; cp -r experiments/results/time_to_walk $d; rm -f $d/b/seed3/best_params.json $d/b/seed3/summary.json
+  sed -i "s#/work/main/runs/time_to_walk#$PWD/$d#g; s#/work/main/#$PWD/#g" $d/b/sweep.toml $d/seed*_b.toml
+  timeout -s TERM -k 30 ${FINAL_LIMIT:-200} python -m reflexjax.cli sweep $d/b/sweep.toml --out $d/b --resume --only seed3 \
+    > $OUT/final_cpu.json 2> $OUT/final_cpu.err
+  echo "final selection rc=$?"; grep -v warp $OUT/final_cpu.err | tail -3; cp $d/b/seed3/summary.json $OUT/final_cpu_summary.json
+}
 case $job in
   flat|terrain|all|ramp|m6) sweep $job ;;
   all+bench) sweep all; bench ;;
@@ -187,6 +210,9 @@ case $job in
   repertoire) repertoire ;;
   grades) campaign grades ;;
   ttw) ttw ;;
+  gen) gen ;;
+  final_cpu) final_cpu ;;
+  ttw+final_cpu) ttw; final_cpu ;;
   split+rough) split; limit=$((limit - SECONDS)); rough ;;
 esac
 nvidia-smi --query-gpu=name --format=csv,noheader

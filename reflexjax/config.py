@@ -31,6 +31,7 @@ STRATEGIES = ("cma_es", "sep_cma_es", "open_es")
 RESTARTS = ("none", "ipop", "bipop")
 SCENARIO_COSTS = ("worst", "mean")  # [evaluation] scenario_cost
 FINAL_SCENARIOS = ("first", "all")  # [optimizer] final_scenarios
+FINAL_DEVICES = ("cpu", "default")  # [optimizer] final_device
 
 
 @dataclasses.dataclass(frozen=True)
@@ -46,6 +47,7 @@ class BodyCfg:
     timestep: float = 0.0005  # s, control = physics step; must realise every delay of spec §3
     muscle_substeps: int = 5  # 0.1 ms explicit muscle sub-steps at the 0.5 ms default step (docs/muscle.md)
     muscle_unroll: int = 0  # sub-steps per muscle-loop iteration; 0: all in one loop body on a GPU, 1 on the CPU
+    step_unroll: int = 1  # control steps per iteration of the time loop (lax.scan unroll; changes no result)
     solver: str = "Newton"
     iterations: int = 4
     ls_iterations: int = 8
@@ -135,8 +137,10 @@ class OptCfg:
     final_samples: int = 0  # populations drawn from the final distribution for the final selection
     final_alone: int = 0  # 0: every candidate re-evaluated alone; N: all in one batch first, then the best N
     # of that screen (and the best so far) alone
-    final_workers: int = 0  # threads running the single-world evaluations side by side; 0: one per CPU core on
-    # the CPU (at most 8), one on a GPU
+    final_workers: int = 0  # threads running the single-world evaluations side by side; 0: one per CPU core
+    # (at most 16) when they run on the CPU, one on a GPU
+    final_device: str = "cpu"  # where they run: "cpu" (the host's cores, what `reflexjax evaluate` gives on a
+    # CPU) or "default" (JAX's default device, e.g. the GPU)
     final_speed_tol: float = 0.05  # m/s: final selection prefers steady sets this close to v_tgt
     final_scenarios: str = "first"  # final selection ranks by scenario 0 alone ("first") or by the run's
     # fitness over all S scenarios ("all": rough ground, where one seed lets a slow non-faller win)
@@ -414,6 +418,8 @@ def validate(cfg: Config, base_dir: Path | None = None) -> None:
             "muscle_unroll",
             f"must be in [0, muscle_substeps = {b.muscle_substeps}] (0: by device), got {b.muscle_unroll}",
         )
+    if not 1 <= b.step_unroll <= 64:
+        bad("body", "step_unroll", f"must be in [1, 64], got {b.step_unroll}")
     if b.solver not in ("Newton", "CG"):
         bad("body", "solver", f"must be 'Newton' or 'CG', got {b.solver!r}")
     if b.iterations < 1 or b.ls_iterations < 1:
@@ -479,6 +485,8 @@ def validate(cfg: Config, base_dir: Path | None = None) -> None:
         bad("optimizer", "final_alone", f"must be in [0, 1000] (0: every candidate alone), got {o.final_alone}")
     if not 0 <= o.final_workers <= 64:
         bad("optimizer", "final_workers", f"must be in [0, 64] (0: one per CPU core), got {o.final_workers}")
+    if o.final_device not in FINAL_DEVICES:
+        bad("optimizer", "final_device", f"must be one of {FINAL_DEVICES}, got {o.final_device!r}")
     if not 0 <= o.target_speed_tol <= o.final_speed_tol:
         bad(
             "optimizer",

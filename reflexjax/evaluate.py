@@ -99,30 +99,33 @@ def load_run(source: str | Path, config: str | Path | None = None) -> LoadedRun:
 SKIP_BLOCK = 16  # worlds per block when fallen worlds are skipped (docs/performance.md)
 
 
-def skip_block(mode: str) -> int:
+def skip_block(mode: str, backend: str | None = None) -> int:
     """``RolloutConfig.skip_block`` for ``[evaluation] skip_fallen``: blocks on a CPU ("auto"), always ("on")
-    or never ("off"); on a GPU a step costs the same for fewer worlds, so blocks would only add latency."""
-    return SKIP_BLOCK if mode == "on" or (mode == "auto" and jax.default_backend() == "cpu") else 0
+    or never ("off"); on a GPU a step costs the same for fewer worlds, so blocks would only add latency.
+    ``backend``: the platform the rollout runs on (default: JAX's default backend)."""
+    return SKIP_BLOCK if mode == "on" or (mode == "auto" and (backend or jax.default_backend()) == "cpu") else 0
 
 
-def muscle_unroll(body: BodyCfg) -> int:
-    """``[body] muscle_unroll`` for this backend; 0 means every sub-step in one loop body on a GPU (a rolled loop
-    waits on the host once per iteration there) and a rolled loop on the CPU, where unrolling is slower
-    (docs/performance.md). Unrolling changes no result."""
+def muscle_unroll(body: BodyCfg, backend: str | None = None) -> int:
+    """``[body] muscle_unroll`` for ``backend`` (default: JAX's default backend); 0 means every sub-step in one
+    loop body on a GPU (a rolled loop waits on the host once per iteration there) and a rolled loop on the CPU,
+    where unrolling is slower (docs/performance.md). Unrolling changes no result."""
     if body.muscle_unroll:
         return body.muscle_unroll
-    return body.muscle_substeps if jax.default_backend() == "gpu" else 1
+    return body.muscle_substeps if (backend or jax.default_backend()) == "gpu" else 1
 
 
-def rollout_config(cfg: Config) -> RolloutConfig:
-    """The static rollout settings of a config (``[evaluation]``, ``[body]``, ``[controller]``, ``[schedule]``)."""
+def rollout_config(cfg: Config, backend: str | None = None) -> RolloutConfig:
+    """The static rollout settings of a config (``[evaluation]``, ``[body]``, ``[controller]``, ``[schedule]``)
+    for a rollout on ``backend`` (default: JAX's default backend)."""
     e = cfg.evaluation
     return RolloutConfig(
         duration=e.duration,
         muscle_substeps=cfg.body.muscle_substeps,
-        muscle_unroll=muscle_unroll(cfg.body),
+        muscle_unroll=muscle_unroll(cfg.body, backend),
+        step_unroll=cfg.body.step_unroll,
         chunk=e.chunk,
-        skip_block=skip_block(e.skip_fallen),
+        skip_block=skip_block(e.skip_fallen, backend),
         m4_wiring=cfg.controller.m4_wiring,
         metabolic=e.metabolic,
         fall_height=e.fall_height,
@@ -136,10 +139,12 @@ def build_rollout(
     n_tiles: int | None = None,
     n_obstacles: int | None = None,
     tile_contact: str | None = None,
+    backend: str | None = None,
 ) -> Rollout:
     """The body and rollout of a config (``duration`` overrides the evaluation length; ``n_tiles`` > 1,
     ``n_obstacles`` and ``tile_contact`` force terrain tiles / obstacle boxes / the tiles' contact mode,
-    as a sweep that mixes terrains needs)."""
+    as a sweep that mixes terrains needs). ``backend``: the platform it will run on (default: JAX's default
+    backend); build and call it inside ``jax.default_device`` of that platform."""
     if n_tiles is None:
         n_tiles = cfg.terrain.n_tiles() if cfg.terrain.uses_tiles else 1
     if n_obstacles is None:
@@ -151,7 +156,7 @@ def build_rollout(
         n_obstacles=n_obstacles,
         tile_contact=tile_contact or cfg.terrain.contact,
     )
-    rc = rollout_config(cfg)
+    rc = rollout_config(cfg, backend)
     if duration is not None:
         rc = dataclasses.replace(rc, duration=duration)
     return Rollout(body, rc, cfg.initial, terrain=cfg.terrain, n_tiles=n_tiles)
@@ -181,9 +186,10 @@ def _build_rollout(cfg: Config, duration: float) -> Rollout:
     return build_rollout(cfg, duration)
 
 
-def device_name() -> str:
-    """``platform:device kind`` of the first JAX device (e.g. ``cpu``, ``gpu:NVIDIA H100``)."""
-    d = jax.devices()[0]
+def device_name(backend: str | None = None) -> str:
+    """``platform:device kind`` of the first JAX device of ``backend`` (default: the default backend; e.g.
+    ``cpu``, ``gpu:NVIDIA H100``)."""
+    d = jax.devices(backend)[0]
     return f"{d.platform}:{getattr(d, 'device_kind', '')}".rstrip(":")
 
 

@@ -104,7 +104,8 @@ def height(tile_x: jax.Array, tile_h: jax.Array, obs_pos: jax.Array, obs_size: j
     obstacle box (centre ``obs_pos``, half-size ``obs_size``, ``terrain.obstacle_boxes``) raises it to the
     box top over its footprint. The ground normal is +z everywhere (slopes tilt gravity: ``terrain.gravity``).
     """
-    j = jnp.clip(jnp.searchsorted(tile_x, xy[..., 0], side="right") - 1, 0, tile_x.shape[0] - 1)
+    # compare_all: no while loop (the default "scan" method is one, a host round trip per iteration on a GPU)
+    j = jnp.clip(jnp.searchsorted(tile_x, xy[..., 0], side="right", method="compare_all") - 1, 0, tile_x.shape[0] - 1)
     h = tile_h[j]
     if obs_pos.shape[0]:
         inside = jnp.all(jnp.abs(xy[..., None, :] - obs_pos[:, :2]) < obs_size[:, :2], axis=-1)  # (…, n_obs)

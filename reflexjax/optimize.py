@@ -13,6 +13,7 @@ vector.
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import json
 import os
@@ -717,6 +718,13 @@ class Optimizer:
     def select_final(
         self, run: RunState, state=None, stop: StopRequest | None = None
     ) -> tuple[np.ndarray, Summary, str, list[dict[str, Any]]]:
+        """:meth:`_select_final` on the device of ``[optimizer] final_device`` (:func:`final_device`)."""
+        with final_device(self.cfg.optimizer):
+            return self._select_final(run, state, stop)
+
+    def _select_final(
+        self, run: RunState, state=None, stop: StopRequest | None = None
+    ) -> tuple[np.ndarray, Summary, str, list[dict[str, Any]]]:
         """Re-evaluate candidates one world at a time — exactly as ``reflexjax evaluate`` will — and keep one.
 
         Candidates: the best so far, the distribution mean, the last generation's best three, and
@@ -740,8 +748,10 @@ class Optimizer:
 
         The single-world evaluations run on :func:`final_workers` threads side by side (after the best so far,
         whose call compiles); each is the same call whichever thread makes it, so the rows and the choice do
-        not depend on the thread count. A stop request (``stop``) between two candidates raises
-        :class:`Interrupted`.
+        not depend on the thread count. With ``final_device = "cpu"`` (the default) they run on the host's
+        CPU whatever the default device: on a GPU each world costs a whole evaluation's latency, and on the
+        CPU the candidates run side by side (a chaotic gait's numbers can still differ between two CPU
+        models). A stop request (``stop``) between two candidates raises :class:`Interrupted`.
         """
         o, e = self.cfg.optimizer, self.cfg.evaluation
         rollout = self.final_rollout()
@@ -773,6 +783,10 @@ class Optimizer:
             i, (name, raw) = item
             if stop is not None and stop.signal is not None:
                 return {}, None
+            with final_device(o):  # a worker thread starts outside the caller's device context
+                return evaluated(i, name, raw)
+
+        def evaluated(i: int, name: str, raw: np.ndarray) -> tuple[dict[str, Any], tuple | None]:
             if i not in keep:
                 return {"candidate": name, "screen_cost": float(screen[i]), "screened_out": True}, None
             s = evaluate_raw(rollout, raw, fn)
@@ -853,15 +867,39 @@ class Optimizer:
         return out
 
     def final_rollout(self) -> Rollout:
-        """The rollout ``reflexjax evaluate`` builds for this config (the run's own, not a sweep's)."""
-        if not self.shared:
+        """The rollout ``reflexjax evaluate`` builds for this config (the run's own, not a sweep's) on the final
+        selection's platform (call it inside :func:`final_device`)."""
+        backend = final_backend(self.cfg.optimizer)
+        if not self.shared and backend == jax.default_backend():
             return self.rollout
         if getattr(self, "_final", None) is None:
-            self._final = build_rollout(self.cfg)
+            self._final = build_rollout(self.cfg, backend=backend)
         return self._final
 
+    def made_summary(self, run: RunState) -> dict[str, Any] | None:
+        """The summary.json of a final selection already made at ``run``'s generation (with its
+        best_params.json), else None."""
+        path = self.out / "summary.json"
+        if not (path.exists() and (self.out / "best_params.json").exists()):
+            return None
+        try:
+            summary = json.loads(path.read_text())
+        except (OSError, ValueError):
+            return None
+        return summary if summary.get("generations") == run.generation else None
+
     def finish(self, run: RunState, state=None, stop: StopRequest | None = None) -> dict[str, Any]:
-        """The final selection; writes best_params.json and summary.json (atomically, in that order)."""
+        """The final selection; writes best_params.json and summary.json (atomically, in that order). A run
+        whose folder already holds both, made at this generation, keeps them: a resume makes no selection
+        again (delete summary.json to make it again)."""
+        made = self.made_summary(run)
+        if made is not None:
+            print(
+                f"{self.out.name}: final selection of generation {run.generation} already made "
+                "(delete summary.json to make it again)",
+                file=sys.stderr,
+            )
+            return made
         e = self.cfg.evaluation
         t0 = time.perf_counter()
         best, s, chosen, rows = self.select_final(run, state, stop)
@@ -892,7 +930,7 @@ class Optimizer:
             "restarts": run.restart,
             "wall_time_s": run.wall_s,
             "optimisation_devices": list(run.devices or ()),
-            "final_selection_device": device_name(),
+            "final_selection_device": device_name(final_backend(self.cfg.optimizer)),
             "final_selection_s": selection_s,
             "final_selection_versions": meta["versions"],
             "config": self.cfg.source,
@@ -914,16 +952,30 @@ class Optimizer:
 
 # sections and keys of the config that do not change what a cost value means (resume may change them)
 _NOT_OBJECTIVE = {"run", "optimizer"}
-_NOT_OBJECTIVE_KEYS = {("controller", "init_params"), ("body", "muscle_unroll")}
+_NOT_OBJECTIVE_KEYS = {("controller", "init_params"), ("body", "muscle_unroll"), ("body", "step_unroll")}
+
+
+def final_backend(o: OptCfg) -> str:
+    """The platform of the final selection's evaluations: "cpu" for ``final_device = "cpu"``, else JAX's
+    default backend."""
+    return "cpu" if o.final_device == "cpu" else jax.default_backend()
+
+
+def final_device(o: OptCfg) -> contextlib.AbstractContextManager:
+    """The context the final selection's calls run in: ``jax.default_device`` of the host CPU where
+    :func:`final_backend` is the CPU and the default backend is not, else no change."""
+    if final_backend(o) == "cpu" and jax.default_backend() != "cpu":
+        return jax.default_device(jax.devices("cpu")[0])
+    return contextlib.nullcontext()
 
 
 def final_workers(o: OptCfg) -> int:
     """Threads for the final selection's single-world evaluations: ``[optimizer] final_workers``, or with 0 one
-    per CPU core on the CPU (at most 8; a batch-1 rollout keeps about one core busy, docs/performance.md) and
-    one on a GPU, where side-by-side calls are not measured."""
+    per CPU core when they run on the CPU (at most 16; a batch-1 rollout keeps about one core busy,
+    docs/performance.md) and one on a GPU, where side-by-side calls are not measured."""
     if o.final_workers:
         return o.final_workers
-    return min(os.cpu_count() or 1, 8) if jax.default_backend() == "cpu" else 1
+    return min(os.cpu_count() or 1, 16) if final_backend(o) == "cpu" else 1
 
 
 class Interrupted(Exception):
@@ -1015,6 +1067,7 @@ _UNRECORDED = {
     ("run", "devices"),
     ("run", "name"),
     ("body", "muscle_unroll"),
+    ("body", "step_unroll"),
 }
 # keys a resume may not change (checked against the checkpoint by Optimizer._check_settings)
 _FIXED = {

@@ -50,6 +50,7 @@ class RolloutConfig:
     duration: float = 20.0  # s of simulated time per evaluation
     muscle_substeps: int = 5  # explicit muscle sub-steps per control step (0.1 ms at 0.5 ms, docs/muscle.md)
     muscle_unroll: int = 1  # sub-steps per iteration of the muscle loop (= muscle_substeps: no inner loop)
+    step_unroll: int = 1  # control steps per iteration of the time loop
     chunk: float = 1.0  # s per scan chunk between early-stop checks
     skip_block: int = 0  # > 0: worlds per block whose chunk is skipped once all of them fell (Rollout.run)
     m4_wiring: str = "sg_code"  # M4 rows 30 and 32 as in [SG]'s code (spec §10.1; spinal.spinal_step)
@@ -724,7 +725,8 @@ class Rollout:
 
         def steps(carry, length: int, ctrl=ctrl, scn=scn):
             step = lambda c, x: (advance(c, x, ctrl, scn)[0], None)
-            return jax.lax.scan(step, carry, None, length=length)[0]  # time loop
+            unroll = max(1, min(self.cfg.step_unroll, length))
+            return jax.lax.scan(step, carry, None, length=length, unroll=unroll)[0]  # time loop
 
         blocks, groups = (1, 1)
         if batched and chunk and watch is None:

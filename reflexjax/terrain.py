@@ -207,7 +207,7 @@ def profile(t: TerrainCfg, seed: int | None = None, rough_height: float | None =
 
 def tile_index(edges: jax.Array, x: jax.Array) -> jax.Array:
     """Index of the tile holding x (edges sorted, edges[0] = −FAR_EDGE)."""
-    return jnp.clip(jnp.searchsorted(edges, x, side="right") - 1, 0, edges.shape[0] - 1)
+    return jnp.clip(jnp.searchsorted(edges, x, side="right", method="compare_all") - 1, 0, edges.shape[0] - 1)
 
 
 def ground_height(edges: jax.Array, heights: jax.Array, x: jax.Array) -> jax.Array:

@@ -415,7 +415,48 @@ def test_final_selection_threads_change_nothing(smoke_cfg, smoke_rollout, tmp_pa
     assert picks[1][2] == picks[3][2] and picks[1][1] == picks[3][1]
     np.testing.assert_array_equal(picks[1][0], picks[3][0])
     assert len({r["cost"] for r in picks[3][2]}) == 4  # four different worlds, not one repeated
-    assert final_workers(smoke_cfg.optimizer) == min(os.cpu_count() or 1, 8)  # this suite runs on the CPU
+    assert final_workers(smoke_cfg.optimizer) == min(os.cpu_count() or 1, 16)  # this suite runs on the CPU
+
+
+def test_final_selection_runs_on_the_host_cpu_under_a_gpu_default(smoke_cfg, smoke_rollout, tmp_path, monkeypatch):
+    """[optimizer] final_device = "cpu" where the default backend is a GPU (faked: the CPU's own calls then
+    stand for it): every single-world call, on the caller's thread and the workers', runs inside
+    ``jax.default_device(CPU)`` on a rollout built for the CPU, on one thread per core, and gives the rows
+    of the plain CPU selection; "default" keeps one thread on the default device."""
+    import jax
+
+    from reflexjax import optimize as om
+    from reflexjax.config import override
+    from reflexjax.optimize import final_backend, final_workers
+
+    x0 = np.asarray(Optimizer(smoke_cfg, tmp_path / "a", rollout=smoke_rollout[0]).x0)
+    top = (tuple(x0 * np.float32(0.7)),)
+    host = RunState(0, 0, 4, 0, float("inf"), tuple(x0), 0.0, mean=tuple(x0 * np.float32(1.3)), top_params=top)
+    plain = Optimizer(override(smoke_cfg, "optimizer", final_workers=1), tmp_path / "p", rollout=smoke_rollout[0])
+    _, _, chosen, rows = plain.select_final(host)
+    opt = Optimizer(smoke_cfg, tmp_path / "g", rollout=smoke_rollout[0])
+    seen, real = [], om.evaluate_raw
+
+    def spy(*a, **k):
+        seen.append(str(jax.config.jax_default_device))
+        return real(*a, **k)
+
+    monkeypatch.setattr(om, "evaluate_raw", spy)
+    monkeypatch.setattr(jax, "default_backend", lambda: "gpu")
+    assert final_backend(opt.cfg.optimizer) == "cpu"
+    assert final_workers(opt.cfg.optimizer) == min(os.cpu_count() or 1, 16)
+    assert final_backend(override(smoke_cfg, "optimizer", final_device="default").optimizer) == "gpu"
+    assert final_workers(override(smoke_cfg, "optimizer", final_device="default").optimizer) == 1
+    _, _, chosen_g, rows_g = opt.select_final(host)
+    assert opt.final_rollout() is not smoke_rollout[0] and opt.final_rollout().cfg.muscle_unroll == 1
+    assert seen == ["cpu:0"] * 3  # best so far (this thread), mean and last_generation_0 (the workers)
+    assert rows_g == rows and chosen_g == chosen
+
+
+def test_final_device_rejects_unknown(tmp_path):
+    cfg = _write(tmp_path, "bad.toml", '[optimizer]\nfinal_device = "tpu"\n')
+    r = call_cli("optimize", cfg, "--out", str(tmp_path / "o"))
+    assert r.returncode == 2 and "final_device" in r.stderr and "Traceback" not in r.stderr, r.stderr
 
 
 def test_final_workers_rejects_negative(tmp_path):

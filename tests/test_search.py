@@ -161,6 +161,28 @@ def test_subset_writes_whole_vectors_that_differ_in_the_free_parameters_only(sub
     assert {c["candidate"] for c in _summary(a)["candidates"]} >= {"best_so_far", "mean", "last_generation_0"}
 
 
+def test_resume_of_a_finished_run_keeps_its_final_selection(subset_runs, smoke_rollout, tmp_path, capsys):
+    """A finished run resumed makes no final selection again: summary.json and best_params.json stay byte for
+    byte (a selection on another machine could keep another set); without summary.json it makes it again."""
+    import shutil
+
+    cfg, a, _ = subset_runs
+    out = tmp_path / "again"
+    shutil.copytree(a, out)
+    before = {n: (out / n).read_bytes() for n in ("summary.json", "best_params.json")}
+    Optimizer(cfg, out, rollout=smoke_rollout[0]).run(progress=False, resume=True)
+    assert {n: (out / n).read_bytes() for n in before} == before
+    assert "final selection of generation 2 already made" in capsys.readouterr().err
+    (out / "summary.json").unlink()
+    Optimizer(cfg, out, rollout=smoke_rollout[0]).run(progress=False, resume=True)
+    again = json.loads((out / "summary.json").read_text())
+    assert (
+        again["generations"] == 2
+        and again["selected_candidate"] == json.loads(before["summary.json"])["selected_candidate"]
+    )
+    assert "already made" not in capsys.readouterr().err
+
+
 def test_subset_resume_continues_as_the_uninterrupted_run(subset_runs):
     _, a, b = subset_runs
     assert _log(b) == _log(a)
