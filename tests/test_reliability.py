@@ -440,6 +440,7 @@ def test_signal_handler_never_raises(monkeypatch):
 def test_signal_during_final_selection_defers_it(reference, copy_of, smoke_cfg, smoke_rollout):
     from reflexjax.optimize import Interrupted, StopRequest
 
+    (copy_of / "summary.json").unlink()  # a selection still to make (a made one is kept, not made again)
     opt = _optimizer(smoke_cfg, copy_of, smoke_rollout)
     host, state = opt.start(resume=True)
     opt.release()
@@ -447,6 +448,7 @@ def test_signal_during_final_selection_defers_it(reference, copy_of, smoke_cfg, 
     stop.signal = "SIGTERM"
     with pytest.raises(Interrupted):
         opt.finish(host, state, stop)
+    assert not (copy_of / "summary.json").exists()
 
 
 # -- fault injection ---------------------------------------------------------------------------------------------------
