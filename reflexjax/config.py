@@ -47,7 +47,7 @@ class BodyCfg:
     timestep: float = 0.0005  # s, control = physics step; must realise every delay of spec §3
     muscle_substeps: int = 5  # 0.1 ms explicit muscle sub-steps at the 0.5 ms default step (docs/muscle.md)
     muscle_unroll: int = 0  # sub-steps per muscle-loop iteration; 0: all in one loop body on a GPU, 1 on the CPU
-    step_unroll: int = 1  # control steps per iteration of the time loop (lax.scan unroll; changes no result)
+    step_unroll: int = 1  # control steps per iteration of the time loop (lax.scan unroll; float rounding only)
     solver: str = "Newton"
     iterations: int = 4
     ls_iterations: int = 8

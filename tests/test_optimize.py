@@ -453,37 +453,19 @@ def test_final_selection_runs_on_the_host_cpu_under_a_gpu_default(smoke_cfg, smo
     assert rows_g == rows and chosen_g == chosen
 
 
-def test_final_device_rejects_unknown(tmp_path):
-    cfg = _write(tmp_path, "bad.toml", '[optimizer]\nfinal_device = "tpu"\n')
+@pytest.mark.parametrize(
+    "text, key",
+    [
+        ('[optimizer]\nfinal_device = "tpu"\n', "final_device"),
+        ("[optimizer]\nfinal_workers = -1\n", "final_workers"),
+        ("[optimizer]\nfinal_alone = -1\n", "final_alone"),
+        ("[optimizer]\nfinal_scenarios = 'some'\n", "final_scenarios"),
+        ("[evaluation]\nmin_distance = -1.0\n", "min_distance"),
+        ("[body]\ncontact_dampratio = 0.0\n", "contact_dampratio"),
+        ("[body]\nstep_unroll = 0\n", "step_unroll"),
+    ],
+)
+def test_bad_setting_exits_2_with_one_line(tmp_path, text, key):
+    cfg = _write(tmp_path, "bad.toml", text)
     r = call_cli("optimize", cfg, "--out", str(tmp_path / "o"))
-    assert r.returncode == 2 and "final_device" in r.stderr and "Traceback" not in r.stderr, r.stderr
-
-
-def test_final_workers_rejects_negative(tmp_path):
-    cfg = _write(tmp_path, "bad.toml", "[optimizer]\nfinal_workers = -1\n")
-    r = call_cli("optimize", cfg, "--out", str(tmp_path / "o"))
-    assert r.returncode == 2 and "final_workers" in r.stderr and "Traceback" not in r.stderr, r.stderr
-
-
-def test_final_alone_rejects_negative(tmp_path):
-    cfg = _write(tmp_path, "bad.toml", "[optimizer]\nfinal_alone = -1\n")
-    r = call_cli("optimize", cfg, "--out", str(tmp_path / "o"))
-    assert r.returncode == 2 and "final_alone" in r.stderr and "Traceback" not in r.stderr, r.stderr
-
-
-def test_final_scenarios_rejects_unknown(tmp_path):
-    cfg = _write(tmp_path, "bad.toml", "[optimizer]\nfinal_scenarios = 'some'\n")
-    r = call_cli("optimize", cfg, "--out", str(tmp_path / "o"))
-    assert r.returncode == 2 and "final_scenarios" in r.stderr and "Traceback" not in r.stderr, r.stderr
-
-
-def test_min_distance_rejects_negative(tmp_path):
-    cfg = _write(tmp_path, "bad.toml", "[evaluation]\nmin_distance = -1.0\n")
-    r = call_cli("optimize", cfg, "--out", str(tmp_path / "o"))
-    assert r.returncode == 2 and "min_distance" in r.stderr and "Traceback" not in r.stderr, r.stderr
-
-
-def test_contact_dampratio_rejects_out_of_range(tmp_path):
-    cfg = _write(tmp_path, "bad.toml", "[body]\ncontact_dampratio = 0.0\n")
-    r = call_cli("optimize", cfg, "--out", str(tmp_path / "o"))
-    assert r.returncode == 2 and "contact_dampratio" in r.stderr and "Traceback" not in r.stderr, r.stderr
+    assert r.returncode == 2 and key in r.stderr and "Traceback" not in r.stderr, r.stderr

@@ -37,6 +37,25 @@ def test_short_rollout_finite(batch_result):
     assert s.energy[0] > 0
 
 
+def test_step_unroll_changes_no_result(smoke_cfg, batch_result):
+    """[body] step_unroll = 2 (two control steps per time-loop iteration, 400 steps): the same four worlds
+    give the same summary up to float rounding (another compiled program: 1.4 µm in distance after 1 s), with
+    the same steps, falls and touch-down counts."""
+    import dataclasses
+
+    from reflexjax.rollout import Rollout
+
+    ro, pop, _, s_clean = batch_result
+    two = Rollout(ro.body, dataclasses.replace(ro.cfg, step_unroll=2), smoke_cfg.initial, n_tiles=ro.n_tiles)
+    s = jax.tree.map(np.asarray, two.make_batch_fn()(jnp.asarray(pop[[0, 1, 2, 0]])))
+    for name, v in s.__dict__.items():
+        want = getattr(s_clean, name)
+        if np.issubdtype(v.dtype, np.floating):
+            np.testing.assert_allclose(v, want, rtol=1e-4, atol=1e-5, err_msg=name)
+        else:
+            np.testing.assert_array_equal(v, want, err_msg=name)
+
+
 def test_nan_world_falls_and_poisons_nothing(batch_result):
     ro, pop, s, s_clean = batch_result
     # a diverged world ends like a fall at its last good state (here after 11 steps: a few mm of distance)
