@@ -372,17 +372,14 @@ def build_parser() -> argparse.ArgumentParser:
     return p
 
 
-_DONE: list[int] = []  # the exit status, once the command has finished and flushed its output
+_SIGNALS = ("SIGINT", "SIGTERM", "SIGHUP")
 
 
 def _on_signal(signum: int, _frame) -> None:
-    """Outside an optimisation loop (which stops at a generation's end): say so and exit at once; after the
-    command has finished, exit with its status."""
+    """Outside an optimisation loop (which stops at a generation's end): say so and exit at once."""
     import os
     import signal
 
-    if _DONE:
-        os._exit(_DONE[0])
     try:
         name = signal.Signals(signum).name
         os.write(2, f"reflexjax: {name}: stopped (a run continues with --resume from its last checkpoint)\n".encode())
@@ -397,7 +394,7 @@ def _install_signals() -> dict:
     if threading.current_thread() is not threading.main_thread():
         return {}
     old = {}
-    for name in ("SIGINT", "SIGTERM", "SIGHUP"):
+    for name in _SIGNALS:
         if hasattr(signal, name):
             s = getattr(signal, name)
             old[s] = signal.signal(s, _on_signal)
@@ -430,21 +427,20 @@ def main(argv: list[str] | None = None) -> int:
     parser = build_parser()
     a = parser.parse_args(argv)
     old = _install_signals()
-    rc = 1
     try:
-        rc = _run(a)
-        return rc
+        return _run(a)
     finally:
-        if argv is None:  # the process ends now: a late signal exits with this status, output flushed
+        import signal
+
+        if argv is None:  # the command has finished and the process ends: a late signal changes nothing
             for f in (sys.stdout, sys.stderr):
                 try:
                     f.flush()
                 except (OSError, ValueError):
                     pass
-            _DONE.append(rc)
+            for s in old:  # ignored, not Python handlers: the interpreter's teardown resets those to default
+                signal.signal(s, signal.SIG_IGN)
         else:  # in-process (tests): the caller's handlers back
-            import signal
-
             for s, h in old.items():
                 signal.signal(s, h)
 

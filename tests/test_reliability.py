@@ -451,6 +451,22 @@ def test_signal_during_final_selection_defers_it(reference, copy_of, smoke_cfg, 
     assert not (copy_of / "summary.json").exists()
 
 
+def test_a_signal_after_the_command_has_finished_keeps_its_exit_status():
+    """Once a command has finished, SIGINT / SIGTERM / SIGHUP are ignored rather than left to Python handlers,
+    which the interpreter's teardown resets to their default action (the process killed by the signal, rc -15)."""
+    code = (
+        "import os, signal, sys; from reflexjax import cli; sys.argv = ['reflexjax', 'params', 'show', '--json'];"
+        "rc = cli.main(); sys.stdout.flush();"
+        "print('IGN', [signal.getsignal(getattr(signal, n)) == signal.SIG_IGN for n in ('SIGINT', 'SIGTERM', 'SIGHUP')]"
+        ", file=sys.stderr); os.kill(os.getpid(), signal.SIGTERM); sys.exit(rc)"
+    )
+    env = dict(os.environ, PYTHONPATH=str(ROOT) + os.pathsep + os.environ.get("PYTHONPATH", ""))
+    r = subprocess.run([sys.executable, "-c", code], cwd=str(ROOT), env=env, capture_output=True, text=True)
+    assert r.returncode == 0, r.stderr[-2000:]
+    assert "IGN [True, True, True]" in r.stderr
+    assert json.loads(r.stdout)  # the command's output, whole
+
+
 # -- fault injection ---------------------------------------------------------------------------------------------------
 def test_kill_9_at_random_moments_then_resume_gives_the_uninterrupted_result(reference, tmp_path):
     """kill -9 at 5 seeded random moments of a smoke run (the first run, then each resume; two of them shortly
