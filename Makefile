@@ -2,6 +2,7 @@
 PY ?= python3
 VENV ?= .venv
 BIN := $(VENV)/bin
+TEST_WORKERS ?= 2  # pytest-xdist processes, one per core of CI's 2 (each test file stays in one of them)
 export JAX_PLATFORMS ?=
 
 .PHONY: install test test-fast demo bench lint clean
@@ -15,7 +16,7 @@ $(VENV)/.installed: pyproject.toml
 	touch $@
 
 test: lint
-	$(BIN)/python -m pytest tests
+	$(BIN)/python -m pytest tests -n $(TEST_WORKERS) --dist loadfile
 
 test-fast: lint
 	$(BIN)/python -m pytest tests -m fast
