@@ -1,9 +1,10 @@
 """The full reflexjax step with the paper ground against MuJoCo contact, at several batch sizes, one run.
 
-For each ground (``[body] contact`` = "mujoco", "paper") and batch size B: B worlds of the MuJoCo-contact gait
-start from the initial condition and advance ``--steps`` control steps in one jitted ``lax.scan`` of the
-vmapped ``Rollout.step`` (sensors → delays → supraspinal → spinal → muscles → physics → metrics). Timed
-after a warm-up call, with ``block_until_ready``; the median of ``--repeats`` calls, per step.
+For each ground (``[body] contact`` = "mujoco", "paper"; "paper+jax" is the paper ground with ``[body] mass_factor
+= "jax"``) and batch size B: B worlds of the MuJoCo-contact gait start from the initial condition and advance
+``--steps`` control steps in one jitted ``lax.scan`` of the vmapped ``Rollout.step`` (sensors → delays →
+supraspinal → spinal → muscles → physics → metrics). Timed after a warm-up call, with ``block_until_ready``;
+the median of ``--repeats`` calls, per step.
 
     python benchmarks/bench_contact.py --batches 16,256,4096 --steps 400 --out benchmarks/contact_cpu.json
 
@@ -35,7 +36,8 @@ def bench(contact: str, batch: int, steps: int, repeats: int, timestep: float, s
     from reflexjax.body import SolverSettings, load_body
     from reflexjax.rollout import Rollout, RolloutConfig
 
-    body = load_body("3d", SolverSettings(timestep=timestep, contact=contact))
+    kind, _, factor = contact.partition("+")  # "paper+jax": the paper ground, [body] mass_factor = "jax"
+    body = load_body("3d", SolverSettings(timestep=timestep, contact=kind, mass_factor=factor or "mjx"))
     ro = Rollout(body, RolloutConfig(duration=steps * timestep, muscle_substeps=substeps))
     raw = jnp.broadcast_to(jnp.asarray(prm.load_json(MUJOCO_GAIT), jnp.float32), (batch, prm.N_PARAMS))
     scn = jax.tree.map(lambda a: jnp.broadcast_to(a, (batch, *jnp.shape(a))), ro.scenario())
@@ -78,7 +80,7 @@ def main() -> int:
     ap.add_argument("--repeats", type=int, default=3)
     ap.add_argument("--timestep", type=float, default=0.0025)
     ap.add_argument("--substeps", type=int, default=5)
-    ap.add_argument("--contacts", default="mujoco,paper")
+    ap.add_argument("--contacts", default="mujoco,paper", help='"mujoco", "paper", "paper+jax" (mass_factor)')
     ap.add_argument("--out", default="")
     a = ap.parse_args()
     import jax

@@ -60,10 +60,12 @@ class SolverSettings:
     contact: str = "paper"  # "paper" (spec §1.3 forces, reflexjax.ground) or "mujoco" (soft contact constraints)
     ground: gr.GroundParams = gr.GroundParams()  # constants of the paper ground
     jacobian: str = "dense"  # the mass matrix's layout: "dense" (LAPACK / cuSolver Cholesky) or "sparse" (MJX's own)
+    mass_factor: str = "mjx"  # the paper ground's dense factorisation: "mjx" (MJX's) or "jax" (reflexjax.dynamics)
 
 
 CONTACT_KINDS = ("mujoco", "paper")
 JACOBIANS = ("dense", "sparse")
+MASS_FACTORS = ("mjx", "jax")
 
 
 @dataclasses.dataclass(frozen=True, eq=False)
@@ -132,6 +134,8 @@ def load_mj_model(
     if settings.jacobian not in JACOBIANS:
         raise UserError(f"body jacobian must be one of {JACOBIANS}, got {settings.jacobian!r}")
     model.opt.jacobian = getattr(mujoco.mjtJacobian, f"mjJAC_{settings.jacobian.upper()}")
+    if settings.mass_factor not in MASS_FACTORS:
+        raise UserError(f"body mass_factor must be one of {MASS_FACTORS}, got {settings.mass_factor!r}")
     if settings.contact not in CONTACT_KINDS:
         raise UserError(f"body contact must be one of {CONTACT_KINDS}, got {settings.contact!r}")
     for gid in range(model.ngeom):

@@ -21,7 +21,7 @@ from pathlib import Path
 from typing import Any
 
 from reflexjax import delay as dl
-from reflexjax.body import CONTACT_KINDS, JACOBIANS, InitialCondition, SolverSettings
+from reflexjax.body import CONTACT_KINDS, JACOBIANS, MASS_FACTORS, InitialCondition, SolverSettings
 from reflexjax.errors import UserError
 from reflexjax.ground import GroundParams
 from reflexjax.params import N_PARAMS, free_indices
@@ -56,6 +56,7 @@ class BodyCfg:
     friction: float = 0.9
     contact: str = "paper"  # "paper" (spec §1.3 point forces, no solver) or "mujoco" (MuJoCo soft contact)
     jacobian: str = "dense"  # mass-matrix layout: "dense" (LAPACK / cuSolver Cholesky) or "sparse" (MJX's own)
+    mass_factor: str = "mjx"  # paper ground, dense: "mjx" (MJX's LAPACK / cuSolver) or "jax" (plain JAX, unrolled)
     # the paper ground's constants (spec §1.3; contact = "paper")
     ground_k_n: float = GroundParams.k_n  # N/m per point, normal stiffness
     ground_v_n_max: float = GroundParams.v_n_max  # m/s, normal relaxation speed
@@ -88,6 +89,7 @@ class BodyCfg:
             contact=self.contact,
             ground=self.ground(),
             jacobian=self.jacobian,
+            mass_factor=self.mass_factor,
         )
 
 
@@ -430,6 +432,8 @@ def validate(cfg: Config, base_dir: Path | None = None) -> None:
         bad("body", "contact", f"must be one of {CONTACT_KINDS}, got {b.contact!r}")
     if b.jacobian not in JACOBIANS:
         bad("body", "jacobian", f"must be one of {JACOBIANS}, got {b.jacobian!r}")
+    if b.mass_factor not in MASS_FACTORS:
+        bad("body", "mass_factor", f"must be one of {MASS_FACTORS}, got {b.mass_factor!r}")
     b.ground().validate(f"{cfg.source}: [body]")
     if not 0.1 <= b.contact_dampratio <= 20:
         bad("body", "contact_dampratio", f"must be in [0.1, 20], got {b.contact_dampratio}")

@@ -12,8 +12,8 @@ Four points per foot (spec §1.3 table) meet the ground h(x, y) of their world. 
 * switches (eqn GC4): stiction → sliding when |F_t| > μ_stick F_n; sliding → stiction when |u_t| < v_limit
   (the anchor is set where the point is then); a point that leaves the ground slides on its next touch-down.
 
-No MuJoCo contact or constraint is involved: the body's model has both disabled, ``mjx.forward`` gives the
-smooth acceleration, this module adds the ground's generalised force, and ``mjx.euler`` integrates.
+No MuJoCo contact or constraint is involved: the body's model has both disabled, ``dynamics.forward`` gives
+the smooth acceleration, this module adds the ground's generalised force, and ``mjx.euler`` integrates.
 The stiff parts are integrated implicitly in velocity (docs/body.md, "The paper ground"): with J the
 (3·8) × nv point Jacobian and C the per-point damping of GC1–GC3 (plus k·dt for the springs, i.e.
 backward Euler in position), the new velocity solves the nv × nv SPD system
@@ -33,8 +33,8 @@ import jax.numpy as jnp
 import numpy as np
 from flax import struct
 from mujoco import mjx
-from mujoco.mjx._src import smooth as mjx_smooth
 
+from reflexjax import dynamics as dyn
 from reflexjax.errors import UserError
 
 G = 9.81
@@ -196,33 +196,9 @@ def _admissible(p: GroundParams, F: jax.Array) -> jax.Array:
 
 
 def spd_solve(A: jax.Array, b: jax.Array) -> jax.Array:
-    """x = A⁻¹ b for one small symmetric positive definite A (n, n) by Cholesky, unrolled over n.
-
-    Plain JAX arithmetic instead of LAPACK's ``potrf``: batched under ``vmap``, the LAPACK custom call on
-    XLA:CPU splits the batch over the thread pool it runs on and waits for the parts, and with two
-    cores that pool can be taken by waiting calls alone (the process then hangs in ``BlockUntilReady``
-    with every thread idle; docs/performance.md). Leading batch axes are allowed.
-    """
-    n = A.shape[-1]
-    cols: list[jax.Array] = []  # cols[j] = L[j:, j]
-    for j in range(n):  # L[j:, j] = (A[j:, j] − Σ_k<j L[j:, k] L[j, k]) / √(·)_jj
-        s = A[..., j:, j]
-        for k in range(j):
-            s = s - cols[k][..., j - k :] * cols[k][..., j - k : j - k + 1]
-        cols.append(s / jnp.sqrt(s[..., :1]))
-    y: list[jax.Array] = []
-    for i in range(n):  # L y = b: y_i = (b_i − Σ_k<i L[i, k] y_k) / L[i, i]
-        acc = b[..., i]
-        for k in range(i):
-            acc = acc - cols[k][..., i - k] * y[k]
-        y.append(acc / cols[i][..., 0])
-    x: list[jax.Array] = [None] * n  # type: ignore[list-item]
-    for i in reversed(range(n)):  # Lᵀ x = y: x_i = (y_i − Σ_k>i L[k, i] x_k) / L[i, i]
-        acc = y[i]
-        for k in range(i + 1, n):
-            acc = acc - cols[i][..., k - i] * x[k]
-        x[i] = acc / cols[i][..., 0]
-    return jnp.stack(x, axis=-1)
+    """x = A⁻¹ b for one small symmetric positive definite A (n, n) by Cholesky, unrolled over n in plain JAX
+    (:mod:`reflexjax.dynamics`: no LAPACK custom call). Leading batch axes are allowed."""
+    return dyn.solve_columns(dyn.cholesky_columns(A), b)
 
 
 @struct.dataclass
@@ -248,13 +224,15 @@ def contact_step(
     state: GroundState,
     terrain: tuple[jax.Array, jax.Array, jax.Array, jax.Array],
     joints: JointTerms | None = None,
+    mass_factor: str = "mjx",
 ) -> tuple[jax.Array, GroundState, jax.Array]:
     """The ground's part of one step, after ``mjx.forward`` (contacts and constraints disabled).
 
     Returns the total acceleration ``qacc`` (smooth + ground + ``joints``) for ``mjx.euler``, the new
     ground state and the ground's wrench on each foot (2, 6) about the foot's CoM (for ``xfrc_applied``,
     so that ``mjx.rne_postconstraint`` sees it). ``terrain`` = (tile_x, tile_h, obs_pos, obs_size) of this
-    world; ``joints`` are stiff one-sided joint torques solved together with the ground.
+    world; ``joints`` are stiff one-sided joint torques solved together with the ground; ``mass_factor`` is
+    the factorisation ``d`` holds (:func:`reflexjax.dynamics.forward`).
     """
     joints = JointTerms.none(m.nv) if joints is None else joints
     dt = m.opt.timestep
@@ -289,7 +267,7 @@ def contact_step(
     F_need = F  # what the spring–dampers ask of the ground: GC4 compares this with μ_stick F_n
     F = _admissible(p, F)
     tau = jnp.where(joints.sign * tau > 0.0, tau, 0.0)
-    qacc = d.qacc + mjx_smooth.solve_m(m, d, Jf.T @ F.reshape(-1) + tau)
+    qacc = d.qacc + dyn.solve_m(m, d, Jf.T @ F.reshape(-1) + tau, mass_factor)
     u_new = u + dt * jnp.einsum("lkcv,v->lkc", J, qacc)
     # GC4: switches for the next step
     touching = depth > 0.0

@@ -952,7 +952,12 @@ class Optimizer:
 
 # sections and keys of the config that do not change what a cost value means (resume may change them)
 _NOT_OBJECTIVE = {"run", "optimizer"}
-_NOT_OBJECTIVE_KEYS = {("controller", "init_params"), ("body", "muscle_unroll"), ("body", "step_unroll")}
+_NOT_OBJECTIVE_KEYS = {
+    ("controller", "init_params"),
+    ("body", "muscle_unroll"),
+    ("body", "step_unroll"),
+    ("body", "mass_factor"),
+}
 
 
 def final_backend(o: OptCfg) -> str:
@@ -1068,6 +1073,7 @@ _UNRECORDED = {
     ("run", "name"),
     ("body", "muscle_unroll"),
     ("body", "step_unroll"),
+    ("body", "mass_factor"),
 }
 # keys a resume may not change (checked against the checkpoint by Optimizer._check_settings)
 _FIXED = {

@@ -21,6 +21,7 @@ from flax import struct
 from mujoco import mjx
 
 from reflexjax import delay as dl
+from reflexjax import dynamics as dyn
 from reflexjax import ground as gr
 from reflexjax import muscle as mus
 from reflexjax import params as prm
@@ -295,7 +296,7 @@ class Rollout:
         m = self.body.mjx_model
         d = mjx.make_data(m)
         d = d.replace(qpos=self.qpos0 if qpos0 is None else qpos0, qvel=self.qvel0 if qvel0 is None else qvel0)
-        d = mjx.forward(m, d)
+        d = dyn.forward(m, d, self.body.settings.mass_factor) if self.paper else mjx.forward(m, d)
         ground = self._observe_ground(d)
         s = read_sensors(self.body, d, self.cfg.hip_load, ground)
         mstate = mus.init_state(s.phi)
@@ -541,15 +542,18 @@ class Rollout:
         self, model: mjx.Model, d: mjx.Data, ground: gr.GroundState, scn: scn_mod.Scenario, s: Sensors
     ) -> tuple[mjx.Data, gr.GroundState]:
         """Advance the body by one step: ``mjx.step`` (MuJoCo contact), or for the paper ground
-        ``mjx.forward`` (no collision, no solver) → ground forces and soft joint limits, implicit in
+        ``dynamics.forward`` (no collision, no solver) → ground forces and soft joint limits, implicit in
         velocity (reflexjax.ground) → ``mjx.euler``."""
         if not self.paper:
             return mjx.step(model, d), ground
         body = self.body
-        d = mjx.forward(model, d)
+        factor = body.settings.mass_factor
+        d = dyn.forward(model, d, factor)
         terrain = (scn.tile_x, scn.tile_h, scn.obs_pos, scn.obs_size)
         limits = soft_limit_terms(body, s.phi, s.dphi, self.dt)
-        qacc, ground, wrench = gr.contact_step(body.settings.ground, body.points, model, d, ground, terrain, limits)
+        qacc, ground, wrench = gr.contact_step(
+            body.settings.ground, body.points, model, d, ground, terrain, limits, mass_factor=factor
+        )
         # the feet's ground wrenches go into xfrc_applied only after the dynamics (rne_postconstraint reads
         # them for the hip-load sensor; the next step rebuilds xfrc_applied from zero)
         xfrc = d.xfrc_applied.at[jnp.asarray(body.points.foot_ids)].add(wrench)

@@ -15,7 +15,7 @@ PKG = Path(__file__).resolve().parent.parent / "reflexjax"
 LAYERS: dict[str, tuple[str, ...]] = {
     "base": ("reflexjax", "errors", "runfolder", "progress", "gait"),
     "model core": ("muscle", "delay", "spinal", "supraspinal", "params", "metabolic"),
-    "world": ("body", "ground", "terrain", "scenario", "sensors", "config"),
+    "world": ("body", "dynamics", "ground", "terrain", "scenario", "sensors", "config"),
     "rollout": ("rollout", "cost"),
     "evaluation": ("evaluate",),
     "studies": ("studies",),

@@ -463,6 +463,7 @@ def test_final_selection_runs_on_the_host_cpu_under_a_gpu_default(smoke_cfg, smo
         ("[evaluation]\nmin_distance = -1.0\n", "min_distance"),
         ("[body]\ncontact_dampratio = 0.0\n", "contact_dampratio"),
         ("[body]\nstep_unroll = 0\n", "step_unroll"),
+        ('[body]\nmass_factor = "lapack"\n', "mass_factor"),
     ],
 )
 def test_bad_setting_exits_2_with_one_line(tmp_path, text, key):
