@@ -20,7 +20,8 @@ sys.path.insert(0, str(ROOT))
 # The fast tier (`make test-fast`, `pytest -m fast`): the unit tests of the model core, the ground laws, the
 # configs and the package layout; no test here compiles a whole-body rollout of more than a few steps.
 FAST_MODULES = {
-    "test_architecture", "test_delay", "test_dynamics", "test_experiments", "test_ground", "test_metabolic", "test_muscle",
+    "test_architecture", "test_delay", "test_dynamics", "test_experiments", "test_ground", "test_metabolic",
+    "test_muscle",
     "test_params", "test_reference", "test_spinal", "test_supraspinal", "test_terrain",
 }  # fmt: skip
 SLOW_TESTS = {  # the few tests of those modules that roll out several worlds for a second or more
