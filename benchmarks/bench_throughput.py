@@ -34,20 +34,22 @@ def _median_time(fn, repeats: int) -> float:
     return statistics.median(ts)
 
 
-def bench_steps(timestep: float, substeps: int, batches: list[int], n_steps: int, repeats: int) -> list[dict]:
+def bench_steps(
+    timestep: float, substeps: int, batches: list[int], n_steps: int, repeats: int, mass_factor: str = "mjx"
+) -> list[dict]:
     import jax.numpy as jnp
 
     from reflexjax import params as prm
     from reflexjax.body import SolverSettings, load_body
     from reflexjax.rollout import Rollout, RolloutConfig
 
-    body = load_body("3d", SolverSettings(timestep=timestep))
+    body = load_body("3d", _replace(SolverSettings(), timestep=timestep, mass_factor=mass_factor))
     ro = Rollout(body, RolloutConfig(duration=n_steps * timestep, muscle_substeps=substeps))
     raw0 = jnp.asarray(prm.default_raw(), jnp.float32)
     rows = []
     for B in batches:
         row = _bench_batch(ro, body, raw0, B, n_steps, repeats)
-        row.update(timestep=timestep, muscle_substeps=substeps)
+        row.update(timestep=timestep, muscle_substeps=substeps, mass_factor=mass_factor)
         print(json.dumps(row), flush=True)
         rows.append(row)
     return rows
@@ -109,6 +111,15 @@ def bench_c_mujoco(timestep: float, n_steps: int = 20000) -> dict:
     return row
 
 
+def _replace(obj, **changes):
+    """``dataclasses.replace`` with those of ``changes`` that ``obj`` has as fields: copied into an older tree
+    (a before/after table), the script leaves out the settings that tree does not know."""
+    import dataclasses
+
+    names = {f.name for f in dataclasses.fields(obj)}
+    return dataclasses.replace(obj, **{k: v for k, v in changes.items() if k in names})
+
+
 def bench_generation(
     timestep: float,
     substeps: int,
@@ -119,12 +130,13 @@ def bench_generation(
     devices: int = 1,
     unrolls: tuple[int, ...] = (0,),
     step_unrolls: tuple[int, ...] = (1,),
+    mass_factor: str = "",
 ) -> list[dict]:
     """One generation's wall time per population: the default config at ``timestep``/``substeps``, or ``config``
     (its body, scenarios and starting vector as they are) with only the population and duration replaced, and
     the muscle sub-steps unrolled per loop iteration (``[body] muscle_unroll``) for each of ``unrolls`` (0: the
     config's) and the control steps per time-loop iteration (``[body] step_unroll``) for each of
-    ``step_unrolls``."""
+    ``step_unrolls``; ``mass_factor`` replaces ``[body] mass_factor`` ("": the config's)."""
     import dataclasses
 
     import jax
@@ -139,7 +151,12 @@ def bench_generation(
             cfg = dataclasses.replace(
                 cfg,
                 run=dataclasses.replace(cfg.run, devices=devices),
-                body=dataclasses.replace(cfg.body, muscle_unroll=unroll or cfg.body.muscle_unroll, step_unroll=su),
+                body=_replace(
+                    cfg.body,
+                    muscle_unroll=unroll or getattr(cfg.body, "muscle_unroll", 0),
+                    step_unroll=su,
+                    mass_factor=mass_factor or getattr(cfg.body, "mass_factor", "mjx"),
+                ),
                 evaluation=dataclasses.replace(cfg.evaluation, duration=duration, chunk=duration),
                 optimizer=dataclasses.replace(cfg.optimizer, population=pop, generations=1),
             )
@@ -147,7 +164,13 @@ def bench_generation(
             cfg = Config()
             cfg = dataclasses.replace(
                 cfg,
-                body=dataclasses.replace(cfg.body, timestep=timestep, muscle_substeps=substeps, step_unroll=su),
+                body=_replace(
+                    cfg.body,
+                    timestep=timestep,
+                    muscle_substeps=substeps,
+                    step_unroll=su,
+                    mass_factor=mass_factor or getattr(cfg.body, "mass_factor", "mjx"),
+                ),
                 evaluation=dataclasses.replace(cfg.evaluation, duration=duration, chunk=duration),
                 optimizer=OptCfg(population=pop, generations=1),
             )
@@ -175,6 +198,7 @@ def bench_generation(
             "muscle_substeps": cfg.body.muscle_substeps,
             "muscle_unroll": getattr(opt.rollout.cfg, "muscle_unroll", 1),  # as the rollout runs it
             "step_unroll": getattr(opt.rollout.cfg, "step_unroll", 1),
+            "mass_factor": getattr(opt.rollout.body.settings, "mass_factor", "mjx"),  # as the rollout runs it
             "xla_flags": os.environ.get("XLA_FLAGS", ""),
             "duration_s": duration,
             "timestep": cfg.body.timestep,
@@ -202,6 +226,9 @@ def main() -> None:
     ap.add_argument("--gen-devices", type=int, default=1, help="with --gen-config: shard the worlds over N devices")
     ap.add_argument("--gen-unroll", default="0", help="with --gen-config: muscle_unroll values (0: the config's)")
     ap.add_argument("--gen-step-unroll", default="1", help="with --gen-config: step_unroll values")
+    ap.add_argument(
+        "--mass-factor", default="", help='[body] mass_factor: "mjx" or "jax" (default: "mjx" / the config\'s)'
+    )
     ap.add_argument("--no-steps", action="store_true", help="skip the step table")
     ap.add_argument("--no-c", action="store_true")
     a = ap.parse_args()
@@ -219,7 +246,7 @@ def main() -> None:
     }
     if not a.no_steps:
         batches = [int(b) for b in a.batches.split(",") if b]
-        res["steps"] = bench_steps(a.timestep, a.substeps, batches, a.steps, a.repeats)
+        res["steps"] = bench_steps(a.timestep, a.substeps, batches, a.steps, a.repeats, a.mass_factor or "mjx")
     if not a.no_c:
         res["c_mujoco"] = bench_c_mujoco(a.timestep)
     if a.pops:
@@ -233,6 +260,7 @@ def main() -> None:
             a.gen_devices,
             tuple(int(u) for u in a.gen_unroll.split(",")),
             tuple(int(u) for u in a.gen_step_unroll.split(",")),
+            a.mass_factor,
         )
     Path(a.out).parent.mkdir(parents=True, exist_ok=True)
     Path(a.out).write_text(json.dumps(res, indent=2))
