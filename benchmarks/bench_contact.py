@@ -108,16 +108,19 @@ def main() -> int:
         f"\n{info['device']} ({info['platform']}), jax {info['jax']}, {info['date']}: "
         f"{a.timestep * 1e3:g} ms step, {a.substeps} muscle sub-steps, {a.steps} steps, median of {a.repeats}\n"
     )
-    print("| batch | MuJoCo contact (ms/step) | paper ground (ms/step) | speed-up |")
-    print("|---:|---:|---:|---:|")
+    papers = [c for c in a.contacts.split(",") if c != "mujoco"]
+    print("| batch | ground | MuJoCo contact (ms/step) | paper ground (ms/step) | speed-up |")
+    print("|---:|---|---:|---:|---:|")
     by = {(r["contact"], r["batch"]): r for r in rows}
     for B in sorted({r["batch"] for r in rows}):
-        mj, pa = by.get(("mujoco", B)), by.get(("paper", B))
-        if mj and pa:
-            print(
-                f"| {B} | {mj['ms_per_step']:.3f} | {pa['ms_per_step']:.3f} | "
-                f"{mj['ms_per_step'] / pa['ms_per_step']:.2f}× |"
-            )
+        mj = by.get(("mujoco", B))
+        for c in papers:
+            pa = by.get((c, B))
+            if mj and pa:
+                print(
+                    f"| {B} | {c} | {mj['ms_per_step']:.3f} | {pa['ms_per_step']:.3f} | "
+                    f"{mj['ms_per_step'] / pa['ms_per_step']:.2f}× |"
+                )
     return 0
 
 
