@@ -472,7 +472,9 @@ def test_kill_9_at_random_moments_then_resume_gives_the_uninterrupted_result(ref
     """kill -9 at 5 seeded random moments of a smoke run (the first run, then each resume; two of them shortly
     after a generation is logged), two SIGTERMs 0.3 s apart at a random moment of the next resume, and a last
     resume: the same log, best_params.json and summary as the uninterrupted run. While a run holds the folder,
-    a second `optimize` on it exits 2 naming it."""
+    a second `optimize` on it exits 2 naming it. A process that finishes before its moment (a warm compile cache
+    runs it faster than the reference took) leaves the run complete: it starts over in an empty folder, and a
+    whole run's time bounds the moments from then on."""
     ref, wall, _ = reference
     wall += 10  # a process's start: imports, the body
     out = tmp_path / "run"
@@ -480,9 +482,11 @@ def test_kill_9_at_random_moments_then_resume_gives_the_uninterrupted_result(ref
     busy_checked = False
     n_gens = len(_log(ref))
     kills = k = 0
-    while kills < 6 and k < 12:  # 5 kills -9, then the two SIGTERMs (a process that ends first does not count)
+    fresh = True
+    while kills < 6 and k < 20:  # 5 kills -9, then the two SIGTERMs (a process that ends first does not count)
         n_logged = len(rf.read_log(out / "log.jsonl")[0])
-        p = _popen("optimize", str(SMOKE), "--out", str(out), *(["--resume"] if k else []))
+        p = _popen("optimize", str(SMOKE), "--out", str(out), *([] if fresh else ["--resume"]))
+        started_fresh, fresh = fresh, False
         t_start = time.perf_counter()
         t_stop = t_start + rng.uniform(0.5, 0.6 * wall)
         if kills == 5:  # until the CLI's handler is installed a SIGTERM takes its default action (nothing written)
@@ -502,6 +506,16 @@ def test_kill_9_at_random_moments_then_resume_gives_the_uninterrupted_result(ref
                 _one_line_exit_2(call_cli("optimize", str(SMOKE), "--out", str(out)), f"pid {p.pid}", "in use by")
                 busy_checked = True
             time.sleep(0.05)
+        if p.poll() is not None:  # it finished first: a new run, with moments within the time a whole one took
+            _, err = p.communicate()
+            assert p.returncode == 0, (p.returncode, err[-3000:])
+            if started_fresh:
+                wall = min(wall, time.perf_counter() - t_start)
+            fresh = (out / "summary.json").exists()
+            if fresh:
+                shutil.rmtree(out)
+            print(f"finished first after {time.perf_counter() - t_start:.1f} s; moments within {0.6 * wall:.1f} s")
+            continue
         if kills < 5:
             p.kill()  # SIGKILL: no handler, no cleanup
             p.communicate()
