@@ -2,7 +2,8 @@
 PY ?= python3
 VENV ?= .venv
 BIN := $(VENV)/bin
-TEST_WORKERS ?= 2  # pytest-xdist processes, one per core of CI's 2 (each test file stays in one of them)
+# pytest-xdist processes for `make test`, one per core of CI's 2 (each test file stays in one of them)
+TEST_WORKERS ?= 2
 export JAX_PLATFORMS ?=
 
 .PHONY: install test test-fast demo bench lint clean

@@ -49,7 +49,7 @@ def bench_steps(
     rows = []
     for B in batches:
         row = _bench_batch(ro, body, raw0, B, n_steps, repeats)
-        row.update(timestep=timestep, muscle_substeps=substeps, mass_factor=mass_factor)
+        row.update(timestep=timestep, muscle_substeps=substeps, mass_factor=getattr(body.settings, "mass_factor", None))
         print(json.dumps(row), flush=True)
         rows.append(row)
     return rows

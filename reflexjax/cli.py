@@ -372,9 +372,6 @@ def build_parser() -> argparse.ArgumentParser:
     return p
 
 
-_SIGNALS = ("SIGINT", "SIGTERM", "SIGHUP")
-
-
 def _on_signal(signum: int, _frame) -> None:
     """Outside an optimisation loop (which stops at a generation's end): say so and exit at once."""
     import os
@@ -394,7 +391,7 @@ def _install_signals() -> dict:
     if threading.current_thread() is not threading.main_thread():
         return {}
     old = {}
-    for name in _SIGNALS:
+    for name in ("SIGINT", "SIGTERM", "SIGHUP"):
         if hasattr(signal, name):
             s = getattr(signal, name)
             old[s] = signal.signal(s, _on_signal)

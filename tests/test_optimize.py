@@ -145,6 +145,14 @@ def _write(tmp_path, name, text):
         ("[controller]\ninit_params = 'missing.json'\n", "file not found"),
         ("[evalution]\nduration = 1.0\n", "unknown section"),
         ("this is not toml = = \n", "invalid TOML"),
+        ('[optimizer]\nfinal_device = "tpu"\n', "final_device"),
+        ("[optimizer]\nfinal_workers = -1\n", "final_workers"),
+        ("[optimizer]\nfinal_alone = -1\n", "final_alone"),
+        ("[optimizer]\nfinal_scenarios = 'some'\n", "final_scenarios"),
+        ("[evaluation]\nmin_distance = -1.0\n", "min_distance"),
+        ("[body]\ncontact_dampratio = 0.0\n", "contact_dampratio"),
+        ("[body]\nstep_unroll = 0\n", "step_unroll"),
+        ('[body]\nmass_factor = "lapack"\n', "mass_factor"),
     ],
 )
 def test_bad_configs_exit_2_with_one_line(tmp_path, text, needle):
@@ -451,22 +459,3 @@ def test_final_selection_runs_on_the_host_cpu_under_a_gpu_default(smoke_cfg, smo
     assert opt.final_rollout() is not smoke_rollout[0] and opt.final_rollout().cfg.muscle_unroll == 1
     assert seen == ["cpu:0"] * 3  # best so far (this thread), mean and last_generation_0 (the workers)
     assert rows_g == rows and chosen_g == chosen
-
-
-@pytest.mark.parametrize(
-    "text, key",
-    [
-        ('[optimizer]\nfinal_device = "tpu"\n', "final_device"),
-        ("[optimizer]\nfinal_workers = -1\n", "final_workers"),
-        ("[optimizer]\nfinal_alone = -1\n", "final_alone"),
-        ("[optimizer]\nfinal_scenarios = 'some'\n", "final_scenarios"),
-        ("[evaluation]\nmin_distance = -1.0\n", "min_distance"),
-        ("[body]\ncontact_dampratio = 0.0\n", "contact_dampratio"),
-        ("[body]\nstep_unroll = 0\n", "step_unroll"),
-        ('[body]\nmass_factor = "lapack"\n', "mass_factor"),
-    ],
-)
-def test_bad_setting_exits_2_with_one_line(tmp_path, text, key):
-    cfg = _write(tmp_path, "bad.toml", text)
-    r = call_cli("optimize", cfg, "--out", str(tmp_path / "o"))
-    assert r.returncode == 2 and key in r.stderr and "Traceback" not in r.stderr, r.stderr
