@@ -35,7 +35,13 @@ def _median_time(fn, repeats: int) -> float:
 
 
 def bench_steps(
-    timestep: float, substeps: int, batches: list[int], n_steps: int, repeats: int, mass_factor: str = "mjx"
+    timestep: float,
+    substeps: int,
+    batches: list[int],
+    n_steps: int,
+    repeats: int,
+    mass_factor: str = "mjx",
+    bare: bool = True,
 ) -> list[dict]:
     import jax.numpy as jnp
 
@@ -48,14 +54,15 @@ def bench_steps(
     raw0 = jnp.asarray(prm.default_raw(), jnp.float32)
     rows = []
     for B in batches:
-        row = _bench_batch(ro, body, raw0, B, n_steps, repeats)
+        row = _bench_batch(ro, body, raw0, B, n_steps, repeats, bare)
         row.update(timestep=timestep, muscle_substeps=substeps, mass_factor=getattr(body.settings, "mass_factor", None))
         print(json.dumps(row), flush=True)
         rows.append(row)
     return rows
 
 
-def _bench_batch(ro, body, raw0, B: int, n_steps: int, repeats: int) -> dict:
+def _bench_batch(ro, body, raw0, B: int, n_steps: int, repeats: int, with_bare: bool = True) -> dict:
+    """The full step's (and with ``with_bare`` the bare ``mjx.step``'s) time per step at batch ``B``."""
     import jax
     import jax.numpy as jnp
     from mujoco import mjx
@@ -74,22 +81,27 @@ def _bench_batch(ro, body, raw0, B: int, n_steps: int, repeats: int) -> dict:
     t0 = time.perf_counter()
     jax.block_until_ready(full(st0))
     c_full = time.perf_counter() - t0
-    t0 = time.perf_counter()
-    jax.block_until_ready(bare(d0))
-    c_bare = time.perf_counter() - t0
     tf = _median_time(lambda: jax.block_until_ready(full(st0)), repeats)
-    tb = _median_time(lambda: jax.block_until_ready(bare(d0)), repeats)
-    return {
+    row = {
         "batch": B,
         "n_steps": n_steps,
         "full_ms_per_step": 1e3 * tf / n_steps,
-        "bare_ms_per_step": 1e3 * tb / n_steps,
         "full_world_steps_per_s": B * n_steps / tf,
-        "bare_world_steps_per_s": B * n_steps / tb,
-        "full_over_bare": tf / tb,
         "compile_full_s": c_full,
-        "compile_bare_s": c_bare,
     }
+    if not with_bare:
+        return row
+    t0 = time.perf_counter()
+    jax.block_until_ready(bare(d0))
+    c_bare = time.perf_counter() - t0
+    tb = _median_time(lambda: jax.block_until_ready(bare(d0)), repeats)
+    row.update(
+        bare_ms_per_step=1e3 * tb / n_steps,
+        bare_world_steps_per_s=B * n_steps / tb,
+        full_over_bare=tf / tb,
+        compile_bare_s=c_bare,
+    )
+    return row
 
 
 def bench_c_mujoco(timestep: float, n_steps: int = 20000) -> dict:
@@ -231,6 +243,7 @@ def main() -> None:
     )
     ap.add_argument("--no-steps", action="store_true", help="skip the step table")
     ap.add_argument("--no-c", action="store_true")
+    ap.add_argument("--no-bare", action="store_true", help="time the full step only (no bare mjx.step rows)")
     a = ap.parse_args()
     import jax
 
@@ -246,7 +259,9 @@ def main() -> None:
     }
     if not a.no_steps:
         batches = [int(b) for b in a.batches.split(",") if b]
-        res["steps"] = bench_steps(a.timestep, a.substeps, batches, a.steps, a.repeats, a.mass_factor or "mjx")
+        res["steps"] = bench_steps(
+            a.timestep, a.substeps, batches, a.steps, a.repeats, a.mass_factor or "mjx", not a.no_bare
+        )
     if not a.no_c:
         res["c_mujoco"] = bench_c_mujoco(a.timestep)
     if a.pops:

@@ -51,6 +51,16 @@
 #                          public vector, population 64) then time_to_walk_b.toml, SIGTERM at the limit (resumes from
 #                          runs/time_to_walk on a warm machine, else from the committed experiments/results/time_to_walk);
 #                          tar xzf time_to_walk.tgz -C experiments/results
+#   beforeafter            issue 21's table in one call: bench_throughput.py's full step at BATCHES (default
+#                          16,64,256,4096; 25 muscle sub-steps, the public vector) and one generation of 64 × 2 × 20 s,
+#                          before (the tree in _before/, git-ignored and carried: main at the issue's filing, MuJoCo
+#                          contact, its experiments/walk_1p2.toml) and after (this tree, shipped/walk_1p2_paper.toml:
+#                          mass_factor "jax", "mjx", "jax" with XLA command buffers over loops); then (TRACE set) a
+#                          trace of 20 full steps at batch 16 with "jax" and the census of its optimised HLO
+#   table21                issue 21's table alone: beforeafter's steps and generation, before and after ("mjx")
+#                          (make _before/ first: mkdir _before && git archive 00b016f reflexjax mjcf
+#                          experiments/walk_1p2.toml experiments/results/split_gpu/sweep_split/split_a_p64/best_params.json
+#                          | tar x -C _before; echo /_before/ >> .git/info/exclude; carry it with .whl)
 # Results are tarred into $OUT (the device returns files at most two folders deep).
 source benchmarks/gpu_setup.sh || exit 1
 # (not --xla_gpu_deterministic_ops: its cost on MJX scatters was not measured; GPU resume is then not bitwise)
@@ -194,6 +204,43 @@ final_cpu() {  # time_to_walk seed 3's stage-B final selection made again ([opti
     > $OUT/final_cpu.json 2> $OUT/final_cpu.err
   echo "final selection rc=$?"; grep -v warp $OUT/final_cpu.err | tail -3; cp $d/b/seed3/summary.json $OUT/final_cpu_summary.json
 }
+beforeafter() {  # the generations first (the levers), then the step tables, then the trace; JSON in ba_json.tgz
+  cp benchmarks/bench_throughput.py _before/benchmarks/; mkdir -p /tmp/ba
+  st="--substeps 25 --batches ${BATCHES:-16,64,256,4096} --steps 200 --repeats 3 --no-c --no-bare"
+  g="--no-steps --no-c --pops 64 --repeats 2 --gen-config experiments/shipped/walk_1p2_paper.toml"
+  cb="--xla_gpu_enable_command_buffer=FUSION,CUBLAS,CUBLASLT,CUSTOM_CALL,WHILE,CONDITIONAL --xla_gpu_graph_min_graph_size=1"
+  for v in jax mjx jax+cb; do
+    f=""; [ "$v" != "${v%+cb}" ] && f=$cb
+    XLA_FLAGS="$f" timeout ${GEN_LIMIT:-90} python benchmarks/bench_throughput.py $g --mass-factor ${v%+cb} \
+      --out /tmp/ba/after_gen_${v/+/_}.json >> $OUT/ba_rows.jsonl 2>> $OUT/ba.err
+  done
+  (cd _before && PYTHONPATH=/tmp/site timeout ${GEN_LIMIT:-90} python benchmarks/bench_throughput.py \
+    --no-steps --no-c --pops 64 --repeats 2 --gen-config experiments/walk_1p2.toml --out /tmp/ba/before_gen.json \
+    >> $OUT/ba_rows.jsonl 2>> $OUT/ba.err)
+  (cd _before && PYTHONPATH=/tmp/site timeout ${STEP_LIMIT:-120} python benchmarks/bench_throughput.py $st \
+    --out /tmp/ba/before_steps.json >> $OUT/ba_rows.jsonl 2>> $OUT/ba.err)
+  timeout ${STEP_LIMIT:-120} python benchmarks/bench_throughput.py $st --mass-factor jax --out /tmp/ba/after_steps_jax.json \
+    >> $OUT/ba_rows.jsonl 2>> $OUT/ba.err
+  grep '^{' $OUT/ba_rows.jsonl | cut -c1-400; tar czf $OUT/ba_json.tgz -C /tmp ba
+  [ -z "$TRACE" ] || [ $((limit - SECONDS)) -lt 60 ] && return
+  XLA_FLAGS="--xla_dump_to=/tmp/dump --xla_dump_hlo_as_text" timeout $((limit - SECONDS - 15)) python benchmarks/profile_step.py \
+    --batches 16 --only "full" --unroll 25 --mass-factor jax --steps 50 --trace /tmp/trace > $OUT/trace_full.md 2>> $OUT/ba.err
+  cp /tmp/trace/summary.json $OUT/trace_summary_jax.json 2>/dev/null
+  python benchmarks/hlo_census.py /tmp/dump > $OUT/hlo_census.txt 2>> $OUT/ba.err; head -30 $OUT/hlo_census.txt
+}
+table21() {  # issue 21's table alone: before and after (the default "mjx"), steps then one generation each
+  cp benchmarks/bench_throughput.py _before/benchmarks/; mkdir -p /tmp/ba
+  st="--substeps 25 --batches ${BATCHES:-16,64,256,4096} --steps 200 --repeats 3 --no-c --no-bare"
+  (cd _before && PYTHONPATH=/tmp/site timeout 150 python benchmarks/bench_throughput.py $st \
+    --out /tmp/ba/before_steps.json >> $OUT/t21_rows.jsonl 2>> $OUT/t21.err)
+  timeout 130 python benchmarks/bench_throughput.py $st --out /tmp/ba/after_steps_mjx.json >> $OUT/t21_rows.jsonl 2>> $OUT/t21.err
+  timeout 100 python benchmarks/bench_throughput.py --no-steps --no-c --pops 64 --repeats 2 \
+    --gen-config experiments/shipped/walk_1p2_paper.toml --out /tmp/ba/after_gen_mjx.json >> $OUT/t21_rows.jsonl 2>> $OUT/t21.err
+  (cd _before && PYTHONPATH=/tmp/site timeout $((limit - SECONDS - 10)) python benchmarks/bench_throughput.py \
+    --no-steps --no-c --pops 64 --repeats 2 --gen-config experiments/walk_1p2.toml --out /tmp/ba/before_gen.json \
+    >> $OUT/t21_rows.jsonl 2>> $OUT/t21.err)
+  grep '^{' $OUT/t21_rows.jsonl | cut -c1-300; tar czf $OUT/t21_json.tgz -C /tmp ba
+}
 case $job in
   flat|terrain|all|ramp|m6) sweep $job ;;
   all+bench) sweep all; bench ;;
@@ -210,6 +257,8 @@ case $job in
   repertoire) repertoire ;;
   grades) campaign grades ;;
   ttw) ttw ;;
+  beforeafter) beforeafter ;;
+  table21) table21 ;;
   gen) gen ;;
   final_cpu) final_cpu ;;
   ttw+final_cpu) ttw; final_cpu ;;

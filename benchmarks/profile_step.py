@@ -180,6 +180,7 @@ def main() -> int:
     ap.add_argument("--substeps", type=int, default=0, help="muscle sub-steps (default: the config's)")
     ap.add_argument("--unroll", type=int, default=0, help="muscle sub-steps per loop iteration (default: the config's)")
     ap.add_argument("--jacobian", default="", help='"dense" or "sparse" mass matrix (default: the config\'s)')
+    ap.add_argument("--mass-factor", default="", help='"mjx" or "jax" (default: the config\'s)')
     ap.add_argument("--config", default=str(CONFIG))
     ap.add_argument("--params", default=str(PARAMS))
     ap.add_argument("--only", default="", help="only the phases whose names start with one of these (comma-separated)")
@@ -204,6 +205,8 @@ def main() -> int:
         cfg = dataclasses.replace(cfg, body=dataclasses.replace(cfg.body, muscle_unroll=a.unroll))
     if a.jacobian:
         cfg = dataclasses.replace(cfg, body=dataclasses.replace(cfg.body, jacobian=a.jacobian))
+    if a.mass_factor:
+        cfg = dataclasses.replace(cfg, body=dataclasses.replace(cfg.body, mass_factor=a.mass_factor))
     ro = build_rollout(cfg, duration=1.0)
     raw = jnp.asarray(prm.load_json(a.params), jnp.float32)
     ctrl = jax.jit(prm.to_control)(raw)
@@ -225,6 +228,7 @@ def main() -> int:
         "contact": ro.body.settings.contact,
         "muscle_unroll": ro.cfg.muscle_unroll,
         "jacobian": ro.body.settings.jacobian,
+        "mass_factor": ro.body.settings.mass_factor,
     }
     rows = []
     batches = [int(b) for b in a.batches.split(",")]
