@@ -143,12 +143,14 @@ def bench_generation(
     unrolls: tuple[int, ...] = (0,),
     step_unrolls: tuple[int, ...] = (1,),
     mass_factor: str = "",
+    jacobian: str = "",
 ) -> list[dict]:
     """One generation's wall time per population: the default config at ``timestep``/``substeps``, or ``config``
     (its body, scenarios and starting vector as they are) with only the population and duration replaced, and
     the muscle sub-steps unrolled per loop iteration (``[body] muscle_unroll``) for each of ``unrolls`` (0: the
     config's) and the control steps per time-loop iteration (``[body] step_unroll``) for each of
-    ``step_unrolls``; ``mass_factor`` replaces ``[body] mass_factor`` ("": the config's)."""
+    ``step_unrolls``; ``mass_factor`` and ``jacobian`` replace ``[body] mass_factor`` and ``[body] jacobian``
+    ("": the config's)."""
     import dataclasses
 
     import jax
@@ -168,6 +170,7 @@ def bench_generation(
                     muscle_unroll=unroll or getattr(cfg.body, "muscle_unroll", 0),
                     step_unroll=su,
                     mass_factor=mass_factor or getattr(cfg.body, "mass_factor", "mjx"),
+                    jacobian=jacobian or getattr(cfg.body, "jacobian", "dense"),
                 ),
                 evaluation=dataclasses.replace(cfg.evaluation, duration=duration, chunk=duration),
                 optimizer=dataclasses.replace(cfg.optimizer, population=pop, generations=1),
@@ -211,6 +214,7 @@ def bench_generation(
             "muscle_unroll": getattr(opt.rollout.cfg, "muscle_unroll", 1),  # as the rollout runs it
             "step_unroll": getattr(opt.rollout.cfg, "step_unroll", 1),
             "mass_factor": getattr(opt.rollout.body.settings, "mass_factor", "mjx"),  # as the rollout runs it
+            "jacobian": getattr(opt.rollout.body.settings, "jacobian", "dense"),
             "xla_flags": os.environ.get("XLA_FLAGS", ""),
             "duration_s": duration,
             "timestep": cfg.body.timestep,
@@ -241,6 +245,7 @@ def main() -> None:
     ap.add_argument(
         "--mass-factor", default="", help='[body] mass_factor: "mjx" or "jax" (default: "mjx" / the config\'s)'
     )
+    ap.add_argument("--jacobian", default="", help='with --gen-config: [body] jacobian, "dense" or "sparse"')
     ap.add_argument("--no-steps", action="store_true", help="skip the step table")
     ap.add_argument("--no-c", action="store_true")
     ap.add_argument("--no-bare", action="store_true", help="time the full step only (no bare mjx.step rows)")
@@ -276,6 +281,7 @@ def main() -> None:
             tuple(int(u) for u in a.gen_unroll.split(",")),
             tuple(int(u) for u in a.gen_step_unroll.split(",")),
             a.mass_factor,
+            a.jacobian,
         )
     Path(a.out).parent.mkdir(parents=True, exist_ok=True)
     Path(a.out).write_text(json.dumps(res, indent=2))

@@ -51,13 +51,14 @@
 #                          public vector, population 64) then time_to_walk_b.toml, SIGTERM at the limit (resumes from
 #                          runs/time_to_walk on a warm machine, else from the committed experiments/results/time_to_walk);
 #                          tar xzf time_to_walk.tgz -C experiments/results
-#   beforeafter            issue 21's table in one call: bench_throughput.py's full step at BATCHES (default
-#                          16,64,256,4096; 25 muscle sub-steps, the public vector) and one generation of 64 × 2 × 20 s,
-#                          before (the tree in _before/, git-ignored and carried: main at the issue's filing, MuJoCo
-#                          contact, its experiments/walk_1p2.toml) and after (this tree, shipped/walk_1p2_paper.toml:
-#                          mass_factor "jax", "mjx", "jax" with XLA command buffers over loops); then (TRACE set) a
-#                          trace of 20 full steps at batch 16 with "jax" and the census of its optimised HLO
-#   table21                issue 21's table alone: beforeafter's steps and generation, before and after ("mjx")
+#   levers                 one generation of shipped/walk_1p2_paper.toml (64 × 2 × 20 s, at most GEN_LIMIT = 150 s
+#                          each) per setting in LEVERS (default "mjx jax sparse": [body] mass_factor, or jacobian =
+#                          "sparse"); then (TRACE set) a trace of 20 full steps at batch 16 with mass_factor
+#                          TRACE_FACTOR (default jax) and the census of its optimised HLO (benchmarks/hlo_census.py)
+#   table21                issue 21's table: bench_throughput.py's full step at BATCHES (default 16,64,256,4096; 25
+#                          muscle sub-steps, the public vector) and one generation of 64 × 2 × 20 s, before (the tree
+#                          in _before/: main at the issue's filing, MuJoCo contact, its experiments/walk_1p2.toml) and
+#                          after (this tree's defaults, shipped/walk_1p2_paper.toml)
 #                          (make _before/ first: mkdir _before && git archive 00b016f reflexjax mjcf
 #                          experiments/walk_1p2.toml experiments/results/split_gpu/sweep_split/split_a_p64/best_params.json
 #                          | tar x -C _before; echo /_before/ >> .git/info/exclude; carry it with .whl)
@@ -204,29 +205,21 @@ final_cpu() {  # time_to_walk seed 3's stage-B final selection made again ([opti
     > $OUT/final_cpu.json 2> $OUT/final_cpu.err
   echo "final selection rc=$?"; grep -v warp $OUT/final_cpu.err | tail -3; cp $d/b/seed3/summary.json $OUT/final_cpu_summary.json
 }
-beforeafter() {  # the generations first (the levers), then the step tables, then the trace; JSON in ba_json.tgz
-  cp benchmarks/bench_throughput.py _before/benchmarks/; mkdir -p /tmp/ba
-  st="--substeps 25 --batches ${BATCHES:-16,64,256,4096} --steps 200 --repeats 3 --no-c --no-bare"
+levers() {  # one generation of the shipped config per setting in LEVERS, then (TRACE set) a trace and HLO census
+  mkdir -p /tmp/ba
   g="--no-steps --no-c --pops 64 --repeats 2 --gen-config experiments/shipped/walk_1p2_paper.toml"
-  cb="--xla_gpu_enable_command_buffer=FUSION,CUBLAS,CUBLASLT,CUSTOM_CALL,WHILE,CONDITIONAL --xla_gpu_graph_min_graph_size=1"
-  for v in jax mjx jax+cb; do
-    f=""; [ "$v" != "${v%+cb}" ] && f=$cb
-    XLA_FLAGS="$f" timeout ${GEN_LIMIT:-90} python benchmarks/bench_throughput.py $g --mass-factor ${v%+cb} \
-      --out /tmp/ba/after_gen_${v/+/_}.json >> $OUT/ba_rows.jsonl 2>> $OUT/ba.err
+  for v in ${LEVERS:-mjx jax sparse}; do
+    case $v in sparse) o="--jacobian sparse" ;; *) o="--mass-factor $v" ;; esac
+    timeout ${GEN_LIMIT:-150} python benchmarks/bench_throughput.py $g $o --out /tmp/ba/gen_$v.json \
+      >> $OUT/levers.jsonl 2>> $OUT/levers.err
   done
-  (cd _before && PYTHONPATH=/tmp/site timeout ${GEN_LIMIT:-90} python benchmarks/bench_throughput.py \
-    --no-steps --no-c --pops 64 --repeats 2 --gen-config experiments/walk_1p2.toml --out /tmp/ba/before_gen.json \
-    >> $OUT/ba_rows.jsonl 2>> $OUT/ba.err)
-  (cd _before && PYTHONPATH=/tmp/site timeout ${STEP_LIMIT:-120} python benchmarks/bench_throughput.py $st \
-    --out /tmp/ba/before_steps.json >> $OUT/ba_rows.jsonl 2>> $OUT/ba.err)
-  timeout ${STEP_LIMIT:-120} python benchmarks/bench_throughput.py $st --mass-factor jax --out /tmp/ba/after_steps_jax.json \
-    >> $OUT/ba_rows.jsonl 2>> $OUT/ba.err
-  grep '^{' $OUT/ba_rows.jsonl | cut -c1-400; tar czf $OUT/ba_json.tgz -C /tmp ba
+  grep '^{' $OUT/levers.jsonl | cut -c1-400; tar czf $OUT/levers_json.tgz -C /tmp ba
   [ -z "$TRACE" ] || [ $((limit - SECONDS)) -lt 60 ] && return
   XLA_FLAGS="--xla_dump_to=/tmp/dump --xla_dump_hlo_as_text" timeout $((limit - SECONDS - 15)) python benchmarks/profile_step.py \
-    --batches 16 --only "full" --unroll 25 --mass-factor jax --steps 50 --trace /tmp/trace > $OUT/trace_full.md 2>> $OUT/ba.err
-  cp /tmp/trace/summary.json $OUT/trace_summary_jax.json 2>/dev/null
-  python benchmarks/hlo_census.py /tmp/dump > $OUT/hlo_census.txt 2>> $OUT/ba.err; head -30 $OUT/hlo_census.txt
+    --batches 16 --only "full" --unroll 25 --mass-factor ${TRACE_FACTOR:-jax} --steps 50 --trace /tmp/trace \
+    > $OUT/trace_full.md 2>> $OUT/levers.err
+  cp /tmp/trace/summary.json $OUT/trace_summary.json 2>/dev/null
+  python benchmarks/hlo_census.py /tmp/dump > $OUT/hlo_census.txt 2>> $OUT/levers.err; head -30 $OUT/hlo_census.txt
 }
 table21() {  # issue 21's table alone: before and after (the default "mjx"), steps then one generation each
   cp benchmarks/bench_throughput.py _before/benchmarks/; mkdir -p /tmp/ba
@@ -257,7 +250,7 @@ case $job in
   repertoire) repertoire ;;
   grades) campaign grades ;;
   ttw) ttw ;;
-  beforeafter) beforeafter ;;
+  levers) levers ;;
   table21) table21 ;;
   gen) gen ;;
   final_cpu) final_cpu ;;
