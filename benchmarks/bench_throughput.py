@@ -41,7 +41,7 @@ def bench_steps(
     n_steps: int,
     repeats: int,
     mass_factor: str = "mjx",
-    bare: bool = True,
+    with_bare: bool = True,
 ) -> list[dict]:
     import jax.numpy as jnp
 
@@ -54,7 +54,7 @@ def bench_steps(
     raw0 = jnp.asarray(prm.default_raw(), jnp.float32)
     rows = []
     for B in batches:
-        row = _bench_batch(ro, body, raw0, B, n_steps, repeats, bare)
+        row = _bench_batch(ro, body, raw0, B, n_steps, repeats, with_bare)
         row.update(timestep=timestep, muscle_substeps=substeps, mass_factor=getattr(body.settings, "mass_factor", None))
         print(json.dumps(row), flush=True)
         rows.append(row)
