@@ -53,7 +53,8 @@
 #                          tar xzf time_to_walk.tgz -C experiments/results
 #   levers                 one generation of shipped/walk_1p2_paper.toml (64 × 2 × 20 s, at most GEN_LIMIT = 150 s
 #                          each) per setting in LEVERS (default "mjx jax sparse": [body] mass_factor, or jacobian =
-#                          "sparse"); then (TRACE set) a trace of 20 full steps at batch 16 with mass_factor
+#                          "sparse"; tree:DIR: the same generation in the git-ignored tree DIR, carried, e.g. this
+#                          commit with one change); then (TRACE set) a trace of 20 full steps at batch 16 with mass_factor
 #                          TRACE_FACTOR (default jax) and the census of its optimised HLO (benchmarks/hlo_census.py)
 #   table21                issue 21's table: bench_throughput.py's full step at BATCHES (default 16,64,256,4096; 25
 #                          muscle sub-steps, the public vector) and one generation of 64 × 2 × 20 s, before (the tree
@@ -209,9 +210,9 @@ levers() {  # one generation of the shipped config per setting in LEVERS, then (
   mkdir -p /tmp/ba
   g="--no-steps --no-c --pops 64 --repeats 2 --gen-config experiments/shipped/walk_1p2_paper.toml"
   for v in ${LEVERS:-mjx jax sparse}; do
-    case $v in sparse) o="--jacobian sparse" ;; *) o="--mass-factor $v" ;; esac
-    timeout ${GEN_LIMIT:-150} python benchmarks/bench_throughput.py $g $o --out /tmp/ba/gen_$v.json \
-      >> $OUT/levers.jsonl 2>> $OUT/levers.err
+    d=.; case $v in sparse) o="--jacobian sparse" ;; tree:*) d=${v#tree:}; o="--mass-factor mjx" ;; *) o="--mass-factor $v" ;; esac
+    (cd $d && PYTHONPATH=/tmp/site:$PWD timeout ${GEN_LIMIT:-150} python benchmarks/bench_throughput.py $g $o \
+      --out /tmp/ba/gen_${v#tree:}.json >> $OUT/levers.jsonl 2>> $OUT/levers.err)
   done
   grep '^{' $OUT/levers.jsonl | cut -c1-400; tar czf $OUT/levers_json.tgz -C /tmp ba
   [ -z "$TRACE" ] || [ $((limit - SECONDS)) -lt 60 ] && return

@@ -79,6 +79,7 @@ def test_the_ground_of_configs_and_recorded_results() -> None:
         ("walk_1p2", "mujoco"),
         ("walk_1p2_paper_cpu", "paper"),
         ("walk_1p2_shipped", "paper"),
+        ("walk_1p2_robust", "paper"),
         ("rough_ramp", "mujoco"),
     ):
         cfg = cfgmod.config_from_params_meta(EXP / "results" / result / "best_params.json")

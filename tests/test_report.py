@@ -243,7 +243,7 @@ def test_shipped_gait_is_package_data(root: Path):
     """`reflexjax demo` reads the shipped gait from the package (an installed wheel has no experiments/)."""
     gait = report.shipped_gait()
     assert gait.is_file() and gait.parent.parent == Path(evaluate.__file__).resolve().parent  # reflexjax/data/
-    made = root / "experiments" / "results" / "walk_1p2_shipped" / "best_params.json"
+    made = root / "experiments" / "results" / "walk_1p2_robust" / "best_params.json"
     assert gait.read_bytes() == made.read_bytes()
     raw, cfg, label, shipped = report.demo_params()
     assert shipped and label == str(gait) and raw.shape == (82,) and cfg.body.muscle_substeps == 25

@@ -723,8 +723,8 @@ def repo_root() -> Path:
     return Path(__file__).resolve().parent.parent
 
 
-SHIPPED_GAIT = "reflexjax/data/walk_1p2.json"  # package data: experiments/results/walk_1p2_shipped/best_params.json
-SHIPPED_CONFIG = Path("experiments") / "shipped" / "walk_1p2_paper.toml"
+SHIPPED_GAIT = "reflexjax/data/walk_1p2.json"  # package data: experiments/results/walk_1p2_robust/best_params.json
+SHIPPED_CONFIG = Path("experiments") / "shipped" / "walk_1p2_paper_robust.toml"
 PUBLIC_LABEL = "public starting vector param_02cm (reflexjax/data/param_02cm.json)"
 
 
@@ -737,8 +737,8 @@ def shipped_gait() -> Path:
 
 def demo_params() -> tuple[np.ndarray, Any, str, bool]:
     """(raw, config, label, shipped): the shipped gait with the config its run recorded (``meta.config``; else
-    ``experiments/shipped/walk_1p2_paper.toml`` of a checkout) if present, else the public starting vector with the
-    default config."""
+    ``experiments/shipped/walk_1p2_paper_robust.toml`` of a checkout) if present, else the public starting vector
+    with the default config."""
     from reflexjax import params as prm
     from reflexjax.config import Config, load_config
 
