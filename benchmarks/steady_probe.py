@@ -4,9 +4,9 @@ Steady walking (spec §7.1) is a threshold on the landmark error d_steady over s
 steady from one initial speed and not from one 0.003 m/s away, as the walking dynamics amplify any difference
 (docs/performance.md). This evaluates the set in one batched call of its own config's rollout (the config in the
 parameter file's meta), with initial-speed offsets evenly spaced in [−SPAN, +SPAN], and prints how many are
-steady, how many fell, and the speeds.
+steady, how many fell, the speeds and the steady worlds' walking directions.
 
-    python benchmarks/steady_probe.py experiments/results/walk_1p2_shipped/best_params.json --n 16 --span 0.02
+    python benchmarks/steady_probe.py experiments/results/walk_1p2_robust/best_params.json --n 16 --span 0.02
 """
 
 from __future__ import annotations
@@ -50,6 +50,8 @@ def main() -> int:
             "steady": int(s.steady.sum()),
             "fell": int(s.fell.sum()),
             "speed_mps": [round(float(v), 4) for v in s.speed.reshape(-1)],
+            # the steady worlds' walking directions (of v_avg; 0 = straight ahead)
+            "walking_direction_deg": [round(float(d), 2) for d in np.degrees(s.walk_direction[s.steady])],
         }
         print(json.dumps(row), flush=True)
     return 0
