@@ -47,6 +47,8 @@
 #   grades                 the grade curriculum's first stage (experiments/repertoire/grades.toml: slopes 4 % up and
 #                          12 % down, 5 cm stairs, from the campaign's 1.2 m/s gait), like repertoire;
 #                          tar xzf grades.tgz -C experiments/results
+#   ladder                 experiments/repertoire/ladder.toml like grades (ONLY=run1,run2; from the git-ignored snapshot
+#                          _ladder/ of experiments/results/ladder when carried); tar xzf ladder.tgz -C experiments/results
 #   ttw                    benchmarks/time_to_walk.py: 4 seeds of experiments/studies/time_to_walk_a.toml (paper ground,
 #                          public vector, population 64) then time_to_walk_b.toml, SIGTERM at the limit (resumes from
 #                          runs/time_to_walk on a warm machine, else from the committed experiments/results/time_to_walk);
@@ -175,11 +177,15 @@ campaign() {  # campaign NAME: experiments/repertoire/NAME.toml, resuming from r
   [ ! -d runs/$n ] && [ -d experiments/results/$n ] && mkdir -p runs && cp -r experiments/results/$n runs/
   resume=""; [ -d runs/$n ] && resume="--resume"
   timeout -s TERM -k 40 $((limit - SECONDS)) python -m reflexjax.cli sweep experiments/repertoire/$n.toml \
-    --out runs/$n --no-finish --time-limit $((limit - SECONDS - 60)) $resume > $OUT/$n.json 2> $OUT/$n.err
+    --out runs/$n --no-finish --time-limit $((limit - SECONDS - 60)) $resume ${ONLY:+--only $ONLY} > $OUT/$n.json 2> $OUT/$n.err
   echo "$n sweep rc=$?"; grep -v warp $OUT/$n.err | tail -3
   tar czf $OUT/$n.tgz -C runs $n
 }
 repertoire() { campaign repertoire; }
+ladder() {  # the ladder (ONLY=...), from the carried snapshot _ladder/ of experiments/results/ladder if there
+  [ -d _ladder ] && [ ! -d runs/ladder ] && mkdir -p runs && cp -r _ladder runs/ladder
+  campaign ladder
+}
 ttw() {  # a final selection past the limit is stopped by SIGTERM (checkpointed) and made by the next call
   [ ! -d runs/time_to_walk ] && [ -d experiments/results/time_to_walk ] && mkdir -p runs && cp -r experiments/results/time_to_walk runs/
   timeout -s TERM -k 60 $limit python benchmarks/time_to_walk.py experiments/studies/time_to_walk_a.toml \
@@ -250,6 +256,7 @@ case $job in
   paper+repertoire) NO_ROUGH=1 paper; repertoire ;;
   repertoire) repertoire ;;
   grades) campaign grades ;;
+  ladder) ladder ;;
   ttw) ttw ;;
   levers) levers ;;
   table21) table21 ;;
