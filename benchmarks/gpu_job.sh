@@ -48,7 +48,8 @@
 #                          12 % down, 5 cm stairs, from the campaign's 1.2 m/s gait), like repertoire;
 #                          tar xzf grades.tgz -C experiments/results
 #   ladder                 experiments/repertoire/ladder.toml like grades (ONLY=run1,run2; from the git-ignored snapshot
-#                          _ladder/ of experiments/results/ladder when carried); tar xzf ladder.tgz -C experiments/results
+#                          _ladder/ of experiments/results/ladder when carried; [body] mass_factor "mjx" on the GPU,
+#                          which a resume may change); tar xzf ladder.tgz -C experiments/results
 #   ttw                    benchmarks/time_to_walk.py: 4 seeds of experiments/studies/time_to_walk_a.toml (paper ground,
 #                          public vector, population 64) then time_to_walk_b.toml, SIGTERM at the limit (resumes from
 #                          runs/time_to_walk on a warm machine, else from the committed experiments/results/time_to_walk);
@@ -184,6 +185,8 @@ campaign() {  # campaign NAME: experiments/repertoire/NAME.toml, resuming from r
 repertoire() { campaign repertoire; }
 ladder() {  # the ladder (ONLY=...), from the carried snapshot _ladder/ of experiments/results/ladder if there
   [ -d _ladder ] && [ ! -d runs/ladder ] && mkdir -p runs && cp -r _ladder runs/ladder
+  # "jax" is the CPU's choice; on a GPU its first generation had not ended in 90 s where "mjx" took 49 s (JOURNAL)
+  sed -i 's/^mass_factor = "jax".*/mass_factor = "mjx"/' experiments/repertoire/*.toml
   campaign ladder
 }
 ttw() {  # a final selection past the limit is stopped by SIGTERM (checkpointed) and made by the next call

@@ -10,6 +10,7 @@ watch, and runs in chunks that stop early once every world has fallen.
 from __future__ import annotations
 
 import dataclasses
+import functools
 import math
 from collections.abc import Callable
 from typing import Any, NamedTuple
@@ -231,6 +232,23 @@ def _heading_landmarks(s: Sensors, leg: jax.Array) -> jax.Array:
     return jnp.where(leg == 1, mirrored, loc).reshape(10, 3)
 
 
+MATMUL_PRECISION = "highest"  # float32 dots at full precision on every device (see _full_float32)
+
+
+def _full_float32(fn: Callable) -> Callable:
+    """``fn`` traced under ``jax.default_matmul_precision(MATMUL_PRECISION)``: every dot of the step, MJX's
+    included, is computed in float32. With JAX's default precision a recent GPU may compute float32 dots in
+    TF32 (inputs rounded to a 10-bit mantissa, relative error up to 2⁻¹¹); a CPU computes them in float32
+    either way."""
+
+    @functools.wraps(fn)
+    def wrapped(*args: Any, **kwargs: Any) -> Any:
+        with jax.default_matmul_precision(MATMUL_PRECISION):
+            return fn(*args, **kwargs)
+
+    return wrapped
+
+
 def scheduled_control(seq: prm.Control, k: jax.Array) -> prm.Control:
     """Set ``clip(k, 0, K − 1)`` of a schedule ``seq`` (leading axis K; batched: leading axes N, K and k (N,))."""
     if jnp.ndim(k) == 0:
@@ -290,6 +308,7 @@ class Rollout:
         return scn_mod.make(terrain or self.terrain, v0_offset, self.n_tiles, self.n_obstacles, seed, rough_height)
 
     # -- initial state ---------------------------------------------------------------------------------
+    @_full_float32
     def init(self, raw: jax.Array, qpos0: jax.Array | None = None, qvel0: jax.Array | None = None) -> RolloutState:
         """Initial state of one world for raw parameters ``raw`` (82,) or (2, 82)."""
         ctrl = prm.to_control(raw)
@@ -349,6 +368,7 @@ class Rollout:
         return gr.observe(self.body.settings.ground, self.body.points, d, flat)
 
     # -- one step --------------------------------------------------------------------------------------
+    @_full_float32
     def step(
         self,
         st: RolloutState,

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import dataclasses
+import re
 
 import jax
 import jax.numpy as jnp
@@ -79,3 +80,23 @@ def test_paper_step_calls_lapack_only_with_mjx_factor(smoke_cfg, factor, lapack)
     ctrl = jax.eval_shape(prm.to_control, raw)
     text = jax.jit(ro.step).lower(st, ctrl, ro.scenario()).as_text()
     assert ("lapack" in text) is lapack
+
+
+def test_step_and_init_dots_are_full_float32(smoke_cfg):
+    """Every dot of the lowered rollout step and initial state, MJX's included, asks for HIGHEST precision
+    (a GPU's default for float32 dots may be TF32; rollout.MATMUL_PRECISION)."""
+    from reflexjax import params as prm
+    from reflexjax.evaluate import build_rollout
+
+    ro = build_rollout(smoke_cfg)
+    raw = jnp.asarray(prm.default_raw(), jnp.float32)
+    st = jax.eval_shape(ro.init, raw)
+    ctrl = jax.eval_shape(prm.to_control, raw)
+    for text in (
+        jax.jit(ro.step).lower(st, ctrl, ro.scenario()).as_text(),
+        jax.jit(ro.init).lower(raw).as_text(),
+    ):
+        dots = [ln for ln in text.splitlines() if "stablehlo.dot_general" in ln]
+        assert dots
+        precisions = {re.search(r"precision = \[(\w+), (\w+)\]", ln).groups() for ln in dots}
+        assert precisions == {("HIGHEST", "HIGHEST")}, precisions
